@@ -1,0 +1,279 @@
+//! Typed, validated algorithm parameters.
+//!
+//! These structs are what the algorithm code receives. They are built once,
+//! from the YAML config (`io::config`) or from CLI flags, and checked there
+//! with [`Params::problems`]; code after that trusts them. Units and defaults
+//! are documented per field; `docs/config.md` is the user-facing glossary.
+
+use serde::Serialize;
+
+/// Noise level σ of the input, in world units (Eq. 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseSigma {
+    /// Given by the user, in world units (> 0).
+    Given(f64),
+    /// Estimated per job from residuals to local PCA planes (`noise` module).
+    Auto,
+}
+
+/// Neighbourhood sizes (paper §III-A, Eqs. 8–9).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct NeighborParams {
+    /// Minimum neighbours per neighbourhood; `r_kmin` is the mean distance to
+    /// the `k_min`-th nearest neighbour (the point itself counted). ≥ 3. Default 16.
+    pub k_min: usize,
+    /// Upper bound on the neighbours taken from one scan (Eq. 9 clamp). ≥ k_min. Default 96.
+    pub k_max: usize,
+    /// `R = max(radius_sigmas · σ, r_kmin)` (Eq. 8). > 0. Default 5.
+    pub radius_sigmas: f64,
+}
+
+/// How scattered heights are resampled onto the local grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Interpolation {
+    /// Piecewise-linear on the 2D Delaunay triangulation (Matlab `griddata`); the reference.
+    Linear,
+    /// Normalised Gaussian splat with a bandwidth tied to the sample spacing.
+    Splat,
+}
+
+/// The local height-map grid (paper §III-B, design step 3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GridParams {
+    /// Nodes per side `M` over `[−R, R]`. Odd, ≥ window + 4. Default 21.
+    pub size: usize,
+    /// Patch window `W = 2w + 1` of Eq. 1. Odd, ≥ 1, ≤ size − 4. Default 7.
+    pub window: usize,
+    /// Resampling method. Default `linear`.
+    pub interpolation: Interpolation,
+}
+
+impl GridParams {
+    /// Half window `w`.
+    pub fn half_window(&self) -> usize {
+        self.window / 2
+    }
+    /// Index of the centre node, `m = (M − 1) / 2`.
+    pub fn centre(&self) -> usize {
+        (self.size - 1) / 2
+    }
+    /// Half width, in nodes, of the block the centre update reads: `w + 2`.
+    pub fn block_half(&self) -> usize {
+        self.half_window() + 2
+    }
+}
+
+/// How a point's displacement is formed from the channels (design step 9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpdateMode {
+    /// The paper's: only the own scan's height evolves; other scans act through the metric.
+    Own,
+    /// Weighted mean over the taking-part channels of (centre height + dt·Δ_g I).
+    Consensus,
+}
+
+/// Where the other scans' centre heights come from in `consensus` mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConsensusHeights {
+    /// A guarded local quadric least-squares fit of the scan's samples within R.
+    Quadric,
+    /// The resampled (interpolated) grid value at the centre node.
+    Interpolated,
+}
+
+/// The flow itself (Eqs. 3–7, 11).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FlowParams {
+    /// Dimensionless edge weight β of Eq. 3 (`β_eff = β / s`). ≥ 0. Default 2.
+    pub beta: f64,
+    /// Time step in grid units. In (0, 0.25]. Default 0.25.
+    pub dt: f64,
+    /// Number of Jacobi iterations (the smoothing strength). Default 10.
+    pub iterations: usize,
+    /// Update mode. Default `consensus`.
+    pub update: UpdateMode,
+    /// Other scans' centre heights in `consensus`. Default `quadric`.
+    pub consensus_heights: ConsensusHeights,
+    /// Fidelity weight λ ≥ 0 of the data term `−λ(I − I⁰)`. Default 0.2.
+    pub fidelity: f64,
+    /// Stop early when `max |δ| < tol · σ`. ≥ 0; 0 never stops early. Default 0.
+    pub tol: f64,
+}
+
+/// Normal estimation (paper §III-B, §III-D).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NormalMethod {
+    /// Eigenvector of the smallest eigenvalue of the neighbourhood covariance.
+    Pca,
+    /// Fleishman et al. 2005 forward search (seeded per point).
+    Robust,
+}
+
+/// Normal estimation parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct NormalParams {
+    /// Estimator. Default `pca`.
+    pub method: NormalMethod,
+    /// Job seed for randomised estimators; each point derives its own from it. Default 0.
+    pub seed: u64,
+}
+
+/// What to do with points whose coordinates are NaN or infinite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NonFinitePolicy {
+    /// Refuse the scan with an error that gives the count (default).
+    Fail,
+    /// Drop them with a warning in the report; they are absent from the outputs.
+    Drop,
+}
+
+/// Every parameter of one job.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Params {
+    /// Noise level σ. Default `auto`.
+    pub noise_sigma: NoiseSigma,
+    /// Neighbourhood sizes.
+    pub neighbors: NeighborParams,
+    /// Local grid.
+    pub grid: GridParams,
+    /// Flow.
+    pub flow: FlowParams,
+    /// Normals.
+    pub normals: NormalParams,
+    /// Non-finite input coordinates. Default `fail`.
+    pub non_finite: NonFinitePolicy,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            noise_sigma: NoiseSigma::Auto,
+            neighbors: NeighborParams {
+                k_min: 16,
+                k_max: 96,
+                radius_sigmas: 5.0,
+            },
+            grid: GridParams {
+                size: 21,
+                window: 7,
+                interpolation: Interpolation::Linear,
+            },
+            flow: FlowParams {
+                beta: 2.0,
+                dt: 0.25,
+                iterations: 10,
+                update: UpdateMode::Consensus,
+                consensus_heights: ConsensusHeights::Quadric,
+                fidelity: 0.2,
+                tol: 0.0,
+            },
+            normals: NormalParams {
+                method: NormalMethod::Pca,
+                seed: 0,
+            },
+            non_finite: NonFinitePolicy::Fail,
+        }
+    }
+}
+
+/// One rule a parameter value breaks: the dotted field path and what was expected.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ParamProblem {
+    /// Dotted path such as `grid.window`.
+    pub field: &'static str,
+    /// What the value must be.
+    pub expected: String,
+}
+
+impl Params {
+    /// All rules the values break (empty when valid). The config loader maps
+    /// each field path to its line and column.
+    pub fn problems(&self) -> Vec<ParamProblem> {
+        let mut out = Vec::new();
+        let mut bad = |field: &'static str, expected: String| {
+            out.push(ParamProblem { field, expected })
+        };
+        if let NoiseSigma::Given(s) = self.noise_sigma {
+            if !(s.is_finite() && s > 0.0) {
+                bad("noise_sigma", format!("a positive number of world units or `auto`, got {s}"));
+            }
+        }
+        let n = &self.neighbors;
+        if n.k_min < 3 {
+            bad("neighbors.k_min", format!("at least 3, got {}", n.k_min));
+        }
+        if n.k_max < n.k_min {
+            bad("neighbors.k_max", format!("at least k_min ({}), got {}", n.k_min, n.k_max));
+        }
+        if n.k_max > 4096 {
+            bad("neighbors.k_max", format!("at most 4096, got {}", n.k_max));
+        }
+        if !(n.radius_sigmas.is_finite() && n.radius_sigmas > 0.0) {
+            bad("neighbors.radius_sigmas", format!("a positive number, got {}", n.radius_sigmas));
+        }
+        let g = &self.grid;
+        if g.size % 2 == 0 || g.size < 5 || g.size > 201 {
+            bad("grid.size", format!("an odd number from 5 to 201, got {}", g.size));
+        }
+        if g.window % 2 == 0 || g.window == 0 {
+            bad("grid.window", format!("an odd number ≥ 1, got {}", g.window));
+        } else if g.window + 4 > g.size {
+            bad(
+                "grid.window",
+                format!(
+                    "at most grid.size − 4 = {} (the update reads w + 2 nodes around the centre), got {}",
+                    g.size.saturating_sub(4),
+                    g.window
+                ),
+            );
+        }
+        let f = &self.flow;
+        if !(f.beta.is_finite() && f.beta >= 0.0) {
+            bad("flow.beta", format!("a number ≥ 0, got {}", f.beta));
+        }
+        if !(f.dt.is_finite() && f.dt > 0.0 && f.dt <= 0.25) {
+            bad("flow.dt", format!("in (0, 0.25] (the explicit scheme's stability bound), got {}", f.dt));
+        }
+        if f.iterations > 100_000 {
+            bad("flow.iterations", format!("at most 100000, got {}", f.iterations));
+        }
+        if !(f.fidelity.is_finite() && f.fidelity >= 0.0) {
+            bad("flow.fidelity", format!("a number ≥ 0, got {}", f.fidelity));
+        }
+        if !(f.tol.is_finite() && f.tol >= 0.0) {
+            bad("flow.tol", format!("a number ≥ 0, got {}", f.tol));
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        assert!(Params::default().problems().is_empty());
+    }
+
+    #[test]
+    fn each_rule_fires() {
+        let mut p = Params::default();
+        p.grid.size = 20;
+        p.grid.window = 21;
+        p.flow.dt = 0.3;
+        p.neighbors.k_min = 2;
+        p.noise_sigma = NoiseSigma::Given(-1.0);
+        p.flow.fidelity = -0.1;
+        let fields: Vec<_> = p.problems().iter().map(|p| p.field).collect();
+        for f in ["grid.size", "grid.window", "flow.dt", "neighbors.k_min", "noise_sigma", "flow.fidelity"] {
+            assert!(fields.contains(&f), "{f} not reported: {fields:?}");
+        }
+    }
+}
