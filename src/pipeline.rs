@@ -1,0 +1,721 @@
+//! The denoising driver: once per job the noise level, the k-d trees, the
+//! scales of Eqs. 8–9 and the fixed neighbour lists; then synchronous (Jacobi)
+//! iterations of the n-channel patch-space Beltrami flow, in parallel.
+//!
+//! Every iteration reads the positions of iteration t and writes iteration
+//! t + 1 into a separate buffer, and every per-point computation is a pure
+//! function of those positions, so the result is bit-identical whatever the
+//! number of threads. This module does no I/O; callers see progress through
+//! an [`Observer`].
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::beltrami::{Block, Channel, Metric};
+use crate::frame::LocalFrame;
+use crate::grid::delaunay::LinearInterpolator;
+use crate::grid::splat::splat_block;
+use crate::neighborhood::{IndexError, NeighborLists, ScanIndex, Scales};
+use crate::noise;
+use crate::normals::{CovarianceAccumulator, UNSTABLE_PLANARITY};
+use crate::params::{ConsensusHeights, Interpolation, NoiseSigma, Params, UpdateMode};
+use crate::quadric;
+
+/// One scan as the algorithm sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct ScanInput<'a> {
+    /// Name, for messages.
+    pub name: &'a str,
+    /// World-frame points, all finite.
+    pub points: &'a [[f64; 3]],
+    /// Sensor position in the world frame (the pose's translation).
+    pub sensor: [f64; 3],
+    /// Channel weight `ω_c` in `consensus` (> 0).
+    pub weight: f64,
+}
+
+/// Progress hooks. Methods may be called from worker threads.
+pub trait Observer: Sync {
+    /// A named phase begins.
+    fn phase(&self, _name: &str) {}
+    /// `done` of `total` point updates of the whole run are finished.
+    fn progress(&self, _done: u64, _total: u64) {}
+    /// An iteration finished.
+    fn iteration(&self, _stats: &IterationStats) {}
+}
+
+/// An observer that ignores everything.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Silent;
+impl Observer for Silent {}
+
+/// Why a job could not be denoised.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// `targets` is empty or names a scan that does not exist.
+    #[error("no valid target scans")]
+    NoTargets,
+    /// A scan has fewer points than `k_min`.
+    #[error("scan '{scan}' has {points} points, fewer than neighbors.k_min = {k_min}")]
+    ScanTooSmall {
+        /// Scan name.
+        scan: String,
+        /// Its point count.
+        points: usize,
+        /// The configured minimum.
+        k_min: usize,
+    },
+    /// A scan could not be indexed.
+    #[error("scan '{scan}': {source}")]
+    Index {
+        /// Scan name.
+        scan: String,
+        /// The cause.
+        source: IndexError,
+    },
+    /// `noise_sigma: auto` found no neighbourhood to estimate from.
+    #[error("could not estimate noise_sigma: no neighbourhood admitted a fit; give noise_sigma explicitly")]
+    SigmaEstimate,
+}
+
+/// What happened in one iteration.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct IterationStats {
+    /// 1-based iteration number.
+    pub iteration: usize,
+    /// Mean `|δ|` over the points that moved, world units.
+    pub mean_abs_delta: f64,
+    /// Largest `|δ|`, world units.
+    pub max_abs_delta: f64,
+    /// Points that moved.
+    pub moved: usize,
+    /// Points held in place because no channel covered their centre.
+    pub held_no_coverage: usize,
+    /// Points held because their neighbourhood has no defined normal.
+    pub degenerate_normal: usize,
+    /// Points whose update was not finite (kept at their last position).
+    pub non_finite: usize,
+    /// Points with at least two channels taking part.
+    pub multi_channel: usize,
+    /// Mean number of channels taking part per point.
+    pub mean_channels: f64,
+}
+
+/// Wall-clock seconds per phase.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct PhaseTimings {
+    /// k-d trees.
+    pub trees_s: f64,
+    /// Noise estimate (0 when σ is given).
+    pub sigma_s: f64,
+    /// `r_kmin` and the scales.
+    pub scales_s: f64,
+    /// Neighbour lists.
+    pub neighbors_s: f64,
+    /// All iterations.
+    pub iterations_s: f64,
+}
+
+/// Everything the driver measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct DenoiseReport {
+    /// σ used, world units.
+    pub sigma: f64,
+    /// Whether σ was estimated (`auto`).
+    pub sigma_estimated: bool,
+    /// Per-scan σ estimates (only with `auto`).
+    pub sigma_per_scan: Vec<Option<f64>>,
+    /// `r_kmin`, `R`, `k_c`.
+    pub scales: Scales,
+    /// Neighbour-list entries and their memory.
+    pub neighbor_entries: usize,
+    /// Bytes of the neighbour lists.
+    pub neighbor_bytes: usize,
+    /// Per-iteration statistics.
+    pub iterations: Vec<IterationStats>,
+    /// Whether `tol` stopped the flow before `iterations`.
+    pub stopped_early: bool,
+    /// Target points whose final normal is unstable (planarity above [`UNSTABLE_PLANARITY`]).
+    pub unstable_normals: usize,
+    /// Phase timings.
+    pub timings: PhaseTimings,
+}
+
+/// The denoised target scans.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// Per target scan (in `targets` order): world-frame positions.
+    pub positions: Vec<Vec<[f64; 3]>>,
+    /// Per target scan: unit normals, oriented towards the side the sensor saw.
+    pub normals: Vec<Vec<[f64; 3]>>,
+    /// Per target scan: whether the final normal was flagged unstable.
+    pub unstable: Vec<Vec<bool>>,
+    /// What was measured.
+    pub report: DenoiseReport,
+}
+
+/// Denoises the `targets` (indices into `scans`) with every scan as a channel.
+pub fn denoise(
+    scans: &[ScanInput<'_>],
+    targets: &[usize],
+    params: &Params,
+    observer: &dyn Observer,
+) -> Result<Outcome, PipelineError> {
+    if targets.is_empty() || targets.iter().any(|&t| t >= scans.len()) {
+        return Err(PipelineError::NoTargets);
+    }
+    let k_min = params.neighbors.k_min;
+    for s in scans {
+        if s.points.len() < k_min {
+            return Err(PipelineError::ScanTooSmall {
+                scan: s.name.to_string(),
+                points: s.points.len(),
+                k_min,
+            });
+        }
+    }
+    let mut timings = PhaseTimings::default();
+
+    observer.phase("building k-d trees");
+    let clock = Instant::now();
+    let indexes: Vec<ScanIndex> = scans
+        .par_iter()
+        .map(|s| {
+            ScanIndex::build(s.points).map_err(|source| PipelineError::Index {
+                scan: s.name.to_string(),
+                source,
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    timings.trees_s = clock.elapsed().as_secs_f64();
+
+    let clock = Instant::now();
+    let (sigma, sigma_per_scan) = match params.noise_sigma {
+        NoiseSigma::Given(s) => (s, vec![None; scans.len()]),
+        NoiseSigma::Auto => {
+            observer.phase("estimating noise");
+            estimate_sigma(scans, &indexes, k_min)?
+        }
+    };
+    timings.sigma_s = clock.elapsed().as_secs_f64();
+
+    observer.phase("neighbourhood scales");
+    let clock = Instant::now();
+    let scales = compute_scales(scans, &indexes, params, sigma);
+    timings.scales_s = clock.elapsed().as_secs_f64();
+
+    observer.phase("neighbour lists");
+    let clock = Instant::now();
+    let offsets: Vec<usize> = scans
+        .iter()
+        .scan(0, |acc, s| {
+            let o = *acc;
+            *acc += s.points.len();
+            Some(o)
+        })
+        .collect();
+    let target_points: Vec<(u32, u16)> = targets
+        .iter()
+        .flat_map(|&c| {
+            let base = offsets[c];
+            (0..scans[c].points.len()).map(move |j| ((base + j) as u32, c as u16))
+        })
+        .collect();
+    let all: Vec<[f64; 3]> = scans.iter().flat_map(|s| s.points.iter().copied()).collect();
+    let lists = build_lists(&all, &indexes, &offsets, &target_points, &scales);
+    timings.neighbors_s = clock.elapsed().as_secs_f64();
+
+    observer.phase("iterating");
+    let clock = Instant::now();
+    let flow = Flow::new(scans, params, &scales, sigma);
+    let run = flow.run(all, &target_points, &lists, observer);
+    timings.iterations_s = clock.elapsed().as_secs_f64();
+
+    let mut positions = Vec::with_capacity(targets.len());
+    let mut normals = Vec::with_capacity(targets.len());
+    let mut unstable = Vec::with_capacity(targets.len());
+    let mut t = 0;
+    for &c in targets {
+        let n = scans[c].points.len();
+        positions.push(run.positions[offsets[c]..offsets[c] + n].to_vec());
+        normals.push(run.normals[t..t + n].iter().map(|v| [v.x, v.y, v.z]).collect());
+        unstable.push(run.planarity[t..t + n].iter().map(|&p| p > UNSTABLE_PLANARITY).collect());
+        t += n;
+    }
+    let unstable_normals = unstable.iter().flatten().filter(|&&u| u).count();
+    Ok(Outcome {
+        positions,
+        normals,
+        unstable,
+        report: DenoiseReport {
+            sigma,
+            sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
+            sigma_per_scan,
+            scales,
+            neighbor_entries: lists.entries(),
+            neighbor_bytes: lists.bytes(),
+            iterations: run.stats,
+            stopped_early: run.stopped_early,
+            unstable_normals,
+            timings,
+        },
+    })
+}
+
+/// Points sampled per scan for the σ estimate.
+const SIGMA_SAMPLES_PER_SCAN: usize = 20_000;
+
+fn estimate_sigma(
+    scans: &[ScanInput<'_>],
+    indexes: &[ScanIndex],
+    k_min: usize,
+) -> Result<(f64, Vec<Option<f64>>), PipelineError> {
+    let k = noise::residual_neighbors(k_min);
+    let mut pooled = Vec::new();
+    let mut per_scan = Vec::with_capacity(scans.len());
+    for (s, index) in scans.iter().zip(indexes) {
+        let sample: Vec<usize> = noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
+        let mut residuals: Vec<f64> = sample
+            .par_iter()
+            .map_init(noise::ResidualScratch::default, |scratch, &i| {
+                noise::residual(index, s.points, i, k, scratch)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .collect();
+        pooled.extend_from_slice(&residuals);
+        per_scan.push(noise::robust_sigma(&mut residuals, k));
+    }
+    let sigma = noise::robust_sigma(&mut pooled, k)
+        .filter(|s| *s > 0.0 && s.is_finite())
+        .ok_or(PipelineError::SigmaEstimate)?;
+    Ok((sigma, per_scan))
+}
+
+fn compute_scales(scans: &[ScanInput<'_>], indexes: &[ScanIndex], params: &Params, sigma: f64) -> Scales {
+    let n = &params.neighbors;
+    let mut sums = Vec::with_capacity(scans.len());
+    let mut counts = Vec::with_capacity(scans.len());
+    for (s, index) in scans.iter().zip(indexes) {
+        let d: Vec<f64> = s
+            .points
+            .par_iter()
+            .map(|p| index.kth_distance(p, n.k_min))
+            .collect();
+        sums.push(d.iter().sum::<f64>());
+        counts.push(d.len());
+    }
+    Scales::from_kth_distances(&sums, &counts, sigma, n.k_min, n.k_max, n.radius_sigmas)
+}
+
+/// Target points per parallel work unit.
+const CHUNK: usize = 2048;
+
+fn build_lists(
+    all: &[[f64; 3]],
+    indexes: &[ScanIndex],
+    offsets: &[usize],
+    target_points: &[(u32, u16)],
+    scales: &Scales,
+) -> NeighborLists {
+    let scans = indexes.len();
+    let chunks: Vec<NeighborLists> = target_points
+        .par_chunks(CHUNK)
+        .map(|chunk| {
+            let mut lists = NeighborLists::new(scans);
+            let mut per_scan: Vec<Vec<u32>> = vec![Vec::new(); scans];
+            for &(g, _) in chunk {
+                let p = &all[g as usize];
+                for (c, index) in indexes.iter().enumerate() {
+                    let out = &mut per_scan[c];
+                    out.clear();
+                    index.nearest_within(p, scales.k_per_scan[c], scales.radius, out);
+                    for j in out.iter_mut() {
+                        *j += offsets[c] as u32;
+                    }
+                }
+                lists.push_point(per_scan.iter().map(|v| v.as_slice()));
+            }
+            lists
+        })
+        .collect();
+    let mut lists = NeighborLists::new(scans);
+    for c in &chunks {
+        lists.append(c);
+    }
+    lists
+}
+
+/// Per-job constants of the iterations.
+struct Flow {
+    params: Params,
+    block: Block,
+    /// Node spacing `s = 2R / (M − 1)`, world units.
+    spacing: f64,
+    radius: f64,
+    sigma: f64,
+    sensors: Vec<Vector3<f64>>,
+    weights: Vec<f64>,
+    /// Splat bandwidth per scan: the scan's sample spacing `r_kmin(c) · √(π / k_min)`.
+    bandwidth: Vec<f64>,
+}
+
+struct RunResult {
+    positions: Vec<[f64; 3]>,
+    normals: Vec<Vector3<f64>>,
+    planarity: Vec<f64>,
+    stats: Vec<IterationStats>,
+    stopped_early: bool,
+}
+
+/// What happened to one point in one iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Status {
+    Moved,
+    HeldNoCoverage,
+    Degenerate,
+    NonFinite,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct PointResult {
+    position: [f64; 3],
+    normal: Vector3<f64>,
+    planarity: f64,
+    delta: f64,
+    status: Status,
+    channels: u16,
+}
+
+/// Per-thread buffers: nothing is allocated per point once these have grown.
+struct Scratch {
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    hs: Vec<f64>,
+    values: Vec<f64>,
+    present: Vec<bool>,
+    takes_part: Vec<bool>,
+    height: Vec<Option<f64>>,
+    count: Vec<usize>,
+    interpolator: LinearInterpolator,
+}
+
+impl Scratch {
+    fn new(channels: usize, block: &Block) -> Self {
+        Scratch {
+            xs: Vec::new(),
+            ys: Vec::new(),
+            hs: Vec::new(),
+            values: vec![0.0; channels * block.len()],
+            present: vec![false; channels * block.len()],
+            takes_part: vec![false; channels],
+            height: vec![None; channels],
+            count: vec![0; channels],
+            interpolator: LinearInterpolator::new(),
+        }
+    }
+}
+
+impl Flow {
+    fn new(scans: &[ScanInput<'_>], params: &Params, scales: &Scales, sigma: f64) -> Self {
+        let radius = scales.radius;
+        let spacing = 2.0 * radius / (params.grid.size - 1) as f64;
+        let k_min = params.neighbors.k_min as f64;
+        Flow {
+            params: *params,
+            block: Block::new(params.grid.half_window()),
+            spacing,
+            radius,
+            sigma,
+            sensors: scans.iter().map(|s| Vector3::from(s.sensor)).collect(),
+            weights: scans.iter().map(|s| s.weight).collect(),
+            bandwidth: scales
+                .r_kmin_per_scan
+                .iter()
+                .map(|r| (r * (std::f64::consts::PI / k_min).sqrt()).max(1e-12 * radius))
+                .collect(),
+        }
+    }
+
+    fn run(
+        &self,
+        mut positions: Vec<[f64; 3]>,
+        target_points: &[(u32, u16)],
+        lists: &NeighborLists,
+        observer: &dyn Observer,
+    ) -> RunResult {
+        let channels = self.sensors.len();
+        let origin: Vec<[f64; 3]> = target_points.iter().map(|&(g, _)| positions[g as usize]).collect();
+        // Initial orientation: towards the sensor of the point's own scan.
+        let mut normals: Vec<Vector3<f64>> = target_points
+            .iter()
+            .map(|&(g, c)| {
+                let d = self.sensors[c as usize] - Vector3::from(positions[g as usize]);
+                let n = d.norm();
+                if n > 0.0 && n.is_finite() {
+                    d / n
+                } else {
+                    Vector3::z()
+                }
+            })
+            .collect();
+        let mut planarity = vec![0.0; target_points.len()];
+        let iterations = self.params.flow.iterations;
+        let total = (iterations.max(1) * target_points.len()) as u64;
+        let done = AtomicU64::new(0);
+        let mut stats = Vec::with_capacity(iterations);
+        let mut results: Vec<PointResult> = Vec::with_capacity(target_points.len());
+        let mut stopped_early = false;
+        let passes = iterations.max(1);
+        for it in 0..passes {
+            let normal_only = iterations == 0;
+            let cur = &positions;
+            let prev = &normals;
+            results.clear();
+            target_points
+                .par_chunks(CHUNK)
+                .enumerate()
+                .map_init(
+                    || Scratch::new(channels, &self.block),
+                    |scratch, (ci, chunk)| {
+                        let out: Vec<PointResult> = chunk
+                            .iter()
+                            .enumerate()
+                            .map(|(k, &(g, own))| {
+                                let t = ci * CHUNK + k;
+                                self.update_point(
+                                    cur, lists, t, g as usize, own as usize, &prev[t], &origin[t], normal_only, scratch,
+                                )
+                            })
+                            .collect();
+                        let d = done.fetch_add(chunk.len() as u64, Ordering::Relaxed) + chunk.len() as u64;
+                        observer.progress(d, total);
+                        out
+                    },
+                )
+                .collect::<Vec<_>>()
+                .into_iter()
+                .for_each(|v| results.extend(v));
+            let mut s = IterationStats {
+                iteration: it + 1,
+                ..Default::default()
+            };
+            let mut sum_delta = 0.0;
+            let mut sum_channels = 0usize;
+            for (t, r) in results.iter().enumerate() {
+                let g = target_points[t].0 as usize;
+                normals[t] = r.normal;
+                planarity[t] = r.planarity;
+                sum_channels += r.channels as usize;
+                if r.channels >= 2 {
+                    s.multi_channel += 1;
+                }
+                match r.status {
+                    Status::Moved => {
+                        positions[g] = r.position;
+                        s.moved += 1;
+                        sum_delta += r.delta.abs();
+                        s.max_abs_delta = s.max_abs_delta.max(r.delta.abs());
+                    }
+                    Status::HeldNoCoverage => s.held_no_coverage += 1,
+                    Status::Degenerate => s.degenerate_normal += 1,
+                    Status::NonFinite => s.non_finite += 1,
+                }
+            }
+            s.mean_abs_delta = sum_delta / s.moved.max(1) as f64;
+            s.mean_channels = sum_channels as f64 / results.len().max(1) as f64;
+            if normal_only {
+                break;
+            }
+            observer.iteration(&s);
+            let max_delta = s.max_abs_delta;
+            stats.push(s);
+            let tol = self.params.flow.tol;
+            if tol > 0.0 && max_delta < tol * self.sigma && it + 1 < iterations {
+                stopped_early = true;
+                break;
+            }
+        }
+        RunResult {
+            positions,
+            normals,
+            planarity,
+            stats,
+            stopped_early,
+        }
+    }
+
+    /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
+    #[allow(clippy::too_many_arguments)]
+    fn update_point(
+        &self,
+        cur: &[[f64; 3]],
+        lists: &NeighborLists,
+        t: usize,
+        g: usize,
+        own: usize,
+        prev_normal: &Vector3<f64>,
+        origin: &[f64; 3],
+        normal_only: bool,
+        s: &mut Scratch,
+    ) -> PointResult {
+        let p = Vector3::from(cur[g]);
+        let channels = self.sensors.len();
+        let held = |status, normal, planarity| PointResult {
+            position: cur[g],
+            normal,
+            planarity,
+            delta: 0.0,
+            status,
+            channels: 0,
+        };
+        // 1. Frame from the union of all channels' neighbours.
+        let mut acc = CovarianceAccumulator::new(p);
+        for c in 0..channels {
+            for &j in lists.get(t, c) {
+                acc.add(&Vector3::from(cur[j as usize]));
+            }
+        }
+        let Some(est) = acc.pca_normal(prev_normal) else {
+            return held(Status::Degenerate, *prev_normal, 1.0);
+        };
+        if normal_only {
+            return held(Status::Moved, est.normal, est.planarity);
+        }
+        let frame = LocalFrame::from_normal(p, est.normal);
+        let block = &self.block;
+        let nb = block.nb;
+        let len = block.len();
+        let flow = &self.params.flow;
+        let quadric_heights =
+            flow.update == UpdateMode::Consensus && flow.consensus_heights == ConsensusHeights::Quadric;
+
+        // 2–5. Local coordinates, resampling, participation, centre heights.
+        for c in 0..channels {
+            let list = lists.get(t, c);
+            s.count[c] = list.len();
+            s.takes_part[c] = false;
+            s.height[c] = None;
+            if list.is_empty() {
+                continue;
+            }
+            s.xs.clear();
+            s.ys.clear();
+            s.hs.clear();
+            for &j in list {
+                let (x, y, h) = frame.to_local(&Vector3::from(cur[j as usize]));
+                s.xs.push(x);
+                s.ys.push(y);
+                s.hs.push(h);
+            }
+            let values = &mut s.values[c * len..(c + 1) * len];
+            let present = &mut s.present[c * len..(c + 1) * len];
+            match self.params.grid.interpolation {
+                Interpolation::Linear => {
+                    s.interpolator
+                        .interpolate_block(&s.xs, &s.ys, &s.hs, self.spacing, nb, values, present)
+                }
+                Interpolation::Splat => {
+                    let bw = self.bandwidth[c];
+                    splat_block(&s.xs, &s.ys, &s.hs, self.spacing, nb, bw, 2.0 * bw, 0.1, values, present)
+                }
+            }
+            if c == own {
+                // The own channel's centre is the point itself.
+                values[block.centre()] = 0.0;
+                present[block.centre()] = true;
+            }
+            let ch = Channel { values, present };
+            s.takes_part[c] = ch.takes_part(block);
+            s.height[c] = if c == own {
+                Some(0.0)
+            } else if quadric_heights {
+                quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius)
+                    .filter(|h| h.abs() <= 3.0 * self.sigma)
+            } else if s.takes_part[c] {
+                Some(values[block.centre()])
+            } else {
+                None
+            };
+        }
+        let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
+
+        // 6–8. Shared metric over the taking-part channels, Laplace–Beltrami per channel.
+        let views = (0..channels)
+            .filter(|&c| s.takes_part[c])
+            .map(|c| Channel {
+                values: &s.values[c * len..(c + 1) * len],
+                present: &s.present[c * len..(c + 1) * len],
+            });
+        let metric = Metric::at_centre_stencil(views, block, flow.beta / self.spacing);
+        let own_view = Channel {
+            values: &s.values[own * len..(own + 1) * len],
+            present: &s.present[own * len..(own + 1) * len],
+        };
+
+        // 9. Update (Eq. 11).
+        let delta = match flow.update {
+            UpdateMode::Own => {
+                if !s.takes_part[own] {
+                    return PointResult {
+                        channels: taking,
+                        ..held(Status::HeldNoCoverage, est.normal, est.planarity)
+                    };
+                }
+                flow.dt * metric.laplace_beltrami(&own_view, block)
+            }
+            UpdateMode::Consensus => {
+                let (mut num, mut den) = (0.0, 0.0);
+                for c in 0..channels {
+                    let Some(h) = s.height[c] else { continue };
+                    if c != own && !quadric_heights && !s.takes_part[c] {
+                        continue;
+                    }
+                    let step = if s.takes_part[c] {
+                        let view = Channel {
+                            values: &s.values[c * len..(c + 1) * len],
+                            present: &s.present[c * len..(c + 1) * len],
+                        };
+                        flow.dt * metric.laplace_beltrami(&view, block)
+                    } else {
+                        0.0
+                    };
+                    let wgt = self.weights[c] * if quadric_heights { s.count[c] as f64 } else { 1.0 };
+                    num += wgt * (h + step);
+                    den += wgt;
+                }
+                let others = (0..channels).any(|c| c != own && s.height[c].is_some());
+                if !(s.takes_part[own] || (quadric_heights && others)) || den <= 0.0 {
+                    return PointResult {
+                        channels: taking,
+                        ..held(Status::HeldNoCoverage, est.normal, est.planarity)
+                    };
+                }
+                num / den
+            }
+        };
+        // Fidelity: I_t = Δ_g I − λ (I − I⁰).
+        let h0 = (p - Vector3::from(*origin)).dot(&est.normal);
+        let delta = delta - flow.dt * flow.fidelity * h0;
+        let q = p + delta * est.normal;
+        if !(delta.is_finite() && q.iter().all(|v| v.is_finite())) {
+            return PointResult {
+                channels: taking,
+                ..held(Status::NonFinite, est.normal, est.planarity)
+            };
+        }
+        PointResult {
+            position: [q.x, q.y, q.z],
+            normal: est.normal,
+            planarity: est.planarity,
+            delta,
+            status: Status::Moved,
+            channels: taking,
+        }
+    }
+}
