@@ -202,10 +202,15 @@ mod tests {
     fn beta_zero_is_five_point_laplacian() {
         let block = Block::new(3);
         let (v, p) = fill(&block, |x, y| (0.3 * x).sin() + 0.1 * y * y + 0.05 * x * y);
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         let m = Metric::at_centre_stencil([ch], &block, 0.0);
         let c = block.c;
-        let lap = v[block.idx(c + 1, c)] + v[block.idx(c - 1, c)] + v[block.idx(c, c + 1)]
+        let lap = v[block.idx(c + 1, c)]
+            + v[block.idx(c - 1, c)]
+            + v[block.idx(c, c + 1)]
             + v[block.idx(c, c - 1)]
             - 4.0 * v[block.centre()];
         assert!((m.laplace_beltrami(&ch, &block) - lap).abs() < 1e-14);
@@ -215,7 +220,10 @@ mod tests {
     fn plane_has_zero_flow_for_any_beta() {
         let block = Block::new(3);
         let (v, p) = fill(&block, |x, y| 0.7 * x - 0.2 * y + 0.1);
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         for beta in [0.0, 1.0, 10.0] {
             let m = Metric::at_centre_stencil([ch], &block, beta);
             assert!(m.laplace_beltrami(&ch, &block).abs() < 1e-13);
@@ -226,7 +234,10 @@ mod tests {
     fn identical_channels_give_the_metric_of_one() {
         let block = Block::new(3);
         let (v, p) = fill(&block, |x, y| (0.4 * x).cos() * (0.2 * y).sin());
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         let one = Metric::at_centre_stencil([ch], &block, 3.0);
         let four = Metric::at_centre_stencil([ch, ch, ch, ch], &block, 3.0);
         for k in 0..5 {
@@ -243,7 +254,10 @@ mod tests {
         // One channel, full coverage: G = I + β_eff² · mean of gradient products.
         let block = Block::new(1);
         let (v, p) = fill(&block, |x, y| 0.5 * x + 0.25 * y);
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         let m = Metric::at_centre_stencil([ch], &block, 2.0);
         let (g11, g12, g22) = (1.0 + 4.0 * 0.25, 4.0 * 0.125, 1.0 + 4.0 * 0.0625);
         let g: f64 = g11 * g22 - g12 * g12;
@@ -264,7 +278,10 @@ mod tests {
                 p[block.idx(a, b)] = false;
             }
         }
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         assert!(ch.takes_part(&block));
         let m = Metric::at_centre_stencil([ch], &block, 2.0);
         // A constant slope: the mean is the same whatever the count.
@@ -272,7 +289,10 @@ mod tests {
         assert!((m.sqrt_g - g.sqrt()).abs() < 1e-14);
         assert!(m.terms_at_centre < 49);
         p[block.idx(block.c - 1, block.c)] = false;
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         assert!(!ch.takes_part(&block));
     }
 
@@ -281,7 +301,10 @@ mod tests {
         // A smoothed step across u: the edge indicator 1/√g slows diffusion.
         let block = Block::new(3);
         let (v, p) = fill(&block, |x, _| 0.5 * (1.0 + (2.0 * (x + 0.5)).tanh()));
-        let ch = Channel { values: &v, present: &p };
+        let ch = Channel {
+            values: &v,
+            present: &p,
+        };
         let lap0 = Metric::at_centre_stencil([ch], &block, 0.0).laplace_beltrami(&ch, &block);
         let lap10 = Metric::at_centre_stencil([ch], &block, 10.0).laplace_beltrami(&ch, &block);
         assert!(lap0.abs() > 1e-3);

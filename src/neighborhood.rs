@@ -71,7 +71,11 @@ impl ScanIndex {
     /// when it is in the scan), or the farthest one when the scan is smaller.
     pub fn kth_distance(&self, q: &[f64; 3], k: usize) -> f64 {
         let k = NonZeroUsize::new(k.min(self.len)).unwrap_or(NonZeroUsize::MIN);
-        let found = self.tree.query(q).nearest_n::<SquaredEuclidean<f64>>(k).execute();
+        let found = self
+            .tree
+            .query(q)
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute();
         found.last().map_or(0.0, |r| r.distance.sqrt())
     }
 
@@ -97,7 +101,11 @@ impl ScanIndex {
         let Some(k) = NonZeroUsize::new(k.min(self.len)) else {
             return;
         };
-        let found = self.tree.query(q).nearest_n::<SquaredEuclidean<f64>>(k).execute();
+        let found = self
+            .tree
+            .query(q)
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute();
         out.extend(found.iter().map(|r| (r.item, r.distance)));
     }
 }
@@ -220,7 +228,9 @@ mod tests {
     fn cloud(n: usize, seed: u64) -> Vec<[f64; 3]> {
         let mut s = seed;
         let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
         (0..n).map(|_| [next(), next(), next()]).collect()

@@ -71,7 +71,10 @@ impl CovarianceAccumulator {
         let eig = SymmetricEigen::new(cov);
         let mut order = [0usize, 1, 2];
         order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-        let (l0, l1) = (eig.eigenvalues[order[0]].max(0.0), eig.eigenvalues[order[1]]);
+        let (l0, l1) = (
+            eig.eigenvalues[order[0]].max(0.0),
+            eig.eigenvalues[order[1]],
+        );
         let l2 = eig.eigenvalues[order[2]];
         if !(l1.is_finite() && l2.is_finite()) || l1 <= 1e-12 * l2.max(f64::MIN_POSITIVE) {
             return None;

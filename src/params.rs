@@ -196,12 +196,14 @@ impl Params {
     /// each field path to its line and column.
     pub fn problems(&self) -> Vec<ParamProblem> {
         let mut out = Vec::new();
-        let mut bad = |field: &'static str, expected: String| {
-            out.push(ParamProblem { field, expected })
-        };
+        let mut bad =
+            |field: &'static str, expected: String| out.push(ParamProblem { field, expected });
         if let NoiseSigma::Given(s) = self.noise_sigma {
             if !(s.is_finite() && s > 0.0) {
-                bad("noise_sigma", format!("a positive number of world units or `auto`, got {s}"));
+                bad(
+                    "noise_sigma",
+                    format!("a positive number of world units or `auto`, got {s}"),
+                );
             }
         }
         let n = &self.neighbors;
@@ -209,20 +211,32 @@ impl Params {
             bad("neighbors.k_min", format!("at least 3, got {}", n.k_min));
         }
         if n.k_max < n.k_min {
-            bad("neighbors.k_max", format!("at least k_min ({}), got {}", n.k_min, n.k_max));
+            bad(
+                "neighbors.k_max",
+                format!("at least k_min ({}), got {}", n.k_min, n.k_max),
+            );
         }
         if n.k_max > 4096 {
             bad("neighbors.k_max", format!("at most 4096, got {}", n.k_max));
         }
         if !(n.radius_sigmas.is_finite() && n.radius_sigmas > 0.0) {
-            bad("neighbors.radius_sigmas", format!("a positive number, got {}", n.radius_sigmas));
+            bad(
+                "neighbors.radius_sigmas",
+                format!("a positive number, got {}", n.radius_sigmas),
+            );
         }
         let g = &self.grid;
-        if g.size % 2 == 0 || g.size < 5 || g.size > 201 {
-            bad("grid.size", format!("an odd number from 5 to 201, got {}", g.size));
+        if g.size.is_multiple_of(2) || g.size < 5 || g.size > 201 {
+            bad(
+                "grid.size",
+                format!("an odd number from 5 to 201, got {}", g.size),
+            );
         }
-        if g.window % 2 == 0 || g.window == 0 {
-            bad("grid.window", format!("an odd number ≥ 1, got {}", g.window));
+        if g.window.is_multiple_of(2) || g.window == 0 {
+            bad(
+                "grid.window",
+                format!("an odd number ≥ 1, got {}", g.window),
+            );
         } else if g.window + 4 > g.size {
             bad(
                 "grid.window",
@@ -233,18 +247,43 @@ impl Params {
                 ),
             );
         }
+        if self.normals.method == NormalMethod::Robust {
+            bad(
+                "normals.method",
+                "`pca` (`robust` is not implemented yet)".to_string(),
+            );
+        }
         let f = &self.flow;
         if !(f.beta.is_finite() && f.beta >= 0.0) {
             bad("flow.beta", format!("a number ≥ 0, got {}", f.beta));
         }
         if !(f.dt.is_finite() && f.dt > 0.0 && f.dt <= 0.25) {
-            bad("flow.dt", format!("in (0, 0.25] (the explicit scheme's stability bound), got {}", f.dt));
+            bad(
+                "flow.dt",
+                format!(
+                    "in (0, 0.25] (the explicit scheme's stability bound), got {}",
+                    f.dt
+                ),
+            );
         }
         if f.iterations > 100_000 {
-            bad("flow.iterations", format!("at most 100000, got {}", f.iterations));
+            bad(
+                "flow.iterations",
+                format!("at most 100000, got {}", f.iterations),
+            );
         }
         if !(f.fidelity.is_finite() && f.fidelity >= 0.0) {
             bad("flow.fidelity", format!("a number ≥ 0, got {}", f.fidelity));
+        }
+        if f.fidelity.is_finite() && f.dt.is_finite() && f.fidelity * f.dt > 1.0 {
+            bad(
+                "flow.fidelity",
+                format!(
+                    "at most 1 / dt = {} (the data term overshoots beyond it), got {}",
+                    1.0 / f.dt,
+                    f.fidelity
+                ),
+            );
         }
         if !(f.tol.is_finite() && f.tol >= 0.0) {
             bad("flow.tol", format!("a number ≥ 0, got {}", f.tol));
@@ -272,7 +311,14 @@ mod tests {
         p.noise_sigma = NoiseSigma::Given(-1.0);
         p.flow.fidelity = -0.1;
         let fields: Vec<_> = p.problems().iter().map(|p| p.field).collect();
-        for f in ["grid.size", "grid.window", "flow.dt", "neighbors.k_min", "noise_sigma", "flow.fidelity"] {
+        for f in [
+            "grid.size",
+            "grid.window",
+            "flow.dt",
+            "neighbors.k_min",
+            "noise_sigma",
+            "flow.fidelity",
+        ] {
             assert!(fields.contains(&f), "{f} not reported: {fields:?}");
         }
     }

@@ -19,7 +19,7 @@ use crate::beltrami::{Block, Channel, Metric};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::splat::splat_block;
-use crate::neighborhood::{IndexError, NeighborLists, ScanIndex, Scales};
+use crate::neighborhood::{IndexError, NeighborLists, Scales, ScanIndex};
 use crate::noise;
 use crate::normals::{CovarianceAccumulator, UNSTABLE_PLANARITY};
 use crate::params::{ConsensusHeights, Interpolation, NoiseSigma, Params, UpdateMode};
@@ -225,7 +225,10 @@ pub fn denoise(
             (0..scans[c].points.len()).map(move |j| ((base + j) as u32, c as u16))
         })
         .collect();
-    let all: Vec<[f64; 3]> = scans.iter().flat_map(|s| s.points.iter().copied()).collect();
+    let all: Vec<[f64; 3]> = scans
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .collect();
     let lists = build_lists(&all, &indexes, &offsets, &target_points, &scales);
     timings.neighbors_s = clock.elapsed().as_secs_f64();
 
@@ -242,8 +245,18 @@ pub fn denoise(
     for &c in targets {
         let n = scans[c].points.len();
         positions.push(run.positions[offsets[c]..offsets[c] + n].to_vec());
-        normals.push(run.normals[t..t + n].iter().map(|v| [v.x, v.y, v.z]).collect());
-        unstable.push(run.planarity[t..t + n].iter().map(|&p| p > UNSTABLE_PLANARITY).collect());
+        normals.push(
+            run.normals[t..t + n]
+                .iter()
+                .map(|v| [v.x, v.y, v.z])
+                .collect(),
+        );
+        unstable.push(
+            run.planarity[t..t + n]
+                .iter()
+                .map(|&p| p > UNSTABLE_PLANARITY)
+                .collect(),
+        );
         t += n;
     }
     let unstable_normals = unstable.iter().flatten().filter(|&&u| u).count();
@@ -278,7 +291,8 @@ fn estimate_sigma(
     let mut pooled = Vec::new();
     let mut per_scan = Vec::with_capacity(scans.len());
     for (s, index) in scans.iter().zip(indexes) {
-        let sample: Vec<usize> = noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
+        let sample: Vec<usize> =
+            noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
         let mut residuals: Vec<f64> = sample
             .par_iter()
             .map_init(noise::ResidualScratch::default, |scratch, &i| {
@@ -297,7 +311,12 @@ fn estimate_sigma(
     Ok((sigma, per_scan))
 }
 
-fn compute_scales(scans: &[ScanInput<'_>], indexes: &[ScanIndex], params: &Params, sigma: f64) -> Scales {
+fn compute_scales(
+    scans: &[ScanInput<'_>],
+    indexes: &[ScanIndex],
+    params: &Params,
+    sigma: f64,
+) -> Scales {
     let n = &params.neighbors;
     let mut sums = Vec::with_capacity(scans.len());
     let mut counts = Vec::with_capacity(scans.len());
@@ -450,7 +469,10 @@ impl Flow {
         observer: &dyn Observer,
     ) -> RunResult {
         let channels = self.sensors.len();
-        let origin: Vec<[f64; 3]> = target_points.iter().map(|&(g, _)| positions[g as usize]).collect();
+        let origin: Vec<[f64; 3]> = target_points
+            .iter()
+            .map(|&(g, _)| positions[g as usize])
+            .collect();
         // Initial orientation: towards the sensor of the point's own scan.
         let mut normals: Vec<Vector3<f64>> = target_points
             .iter()
@@ -489,11 +511,20 @@ impl Flow {
                             .map(|(k, &(g, own))| {
                                 let t = ci * CHUNK + k;
                                 self.update_point(
-                                    cur, lists, t, g as usize, own as usize, &prev[t], &origin[t], normal_only, scratch,
+                                    cur,
+                                    lists,
+                                    t,
+                                    g as usize,
+                                    own as usize,
+                                    &prev[t],
+                                    &origin[t],
+                                    normal_only,
+                                    scratch,
                                 )
                             })
                             .collect();
-                        let d = done.fetch_add(chunk.len() as u64, Ordering::Relaxed) + chunk.len() as u64;
+                        let d = done.fetch_add(chunk.len() as u64, Ordering::Relaxed)
+                            + chunk.len() as u64;
                         observer.progress(d, total);
                         out
                     },
@@ -592,8 +623,8 @@ impl Flow {
         let nb = block.nb;
         let len = block.len();
         let flow = &self.params.flow;
-        let quadric_heights =
-            flow.update == UpdateMode::Consensus && flow.consensus_heights == ConsensusHeights::Quadric;
+        let quadric_heights = flow.update == UpdateMode::Consensus
+            && flow.consensus_heights == ConsensusHeights::Quadric;
 
         // 2–5. Local coordinates, resampling, participation, centre heights.
         for c in 0..channels {
@@ -616,13 +647,29 @@ impl Flow {
             let values = &mut s.values[c * len..(c + 1) * len];
             let present = &mut s.present[c * len..(c + 1) * len];
             match self.params.grid.interpolation {
-                Interpolation::Linear => {
-                    s.interpolator
-                        .interpolate_block(&s.xs, &s.ys, &s.hs, self.spacing, nb, values, present)
-                }
+                Interpolation::Linear => s.interpolator.interpolate_block(
+                    &s.xs,
+                    &s.ys,
+                    &s.hs,
+                    self.spacing,
+                    nb,
+                    values,
+                    present,
+                ),
                 Interpolation::Splat => {
                     let bw = self.bandwidth[c];
-                    splat_block(&s.xs, &s.ys, &s.hs, self.spacing, nb, bw, 2.0 * bw, 0.1, values, present)
+                    splat_block(
+                        &s.xs,
+                        &s.ys,
+                        &s.hs,
+                        self.spacing,
+                        nb,
+                        bw,
+                        2.0 * bw,
+                        0.1,
+                        values,
+                        present,
+                    )
                 }
             }
             if c == own {
@@ -646,12 +693,10 @@ impl Flow {
         let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
 
         // 6–8. Shared metric over the taking-part channels, Laplace–Beltrami per channel.
-        let views = (0..channels)
-            .filter(|&c| s.takes_part[c])
-            .map(|c| Channel {
-                values: &s.values[c * len..(c + 1) * len],
-                present: &s.present[c * len..(c + 1) * len],
-            });
+        let views = (0..channels).filter(|&c| s.takes_part[c]).map(|c| Channel {
+            values: &s.values[c * len..(c + 1) * len],
+            present: &s.present[c * len..(c + 1) * len],
+        });
         let metric = Metric::at_centre_stencil(views, block, flow.beta / self.spacing);
         let own_view = Channel {
             values: &s.values[own * len..(own + 1) * len],
@@ -685,7 +730,12 @@ impl Flow {
                     } else {
                         0.0
                     };
-                    let wgt = self.weights[c] * if quadric_heights { s.count[c] as f64 } else { 1.0 };
+                    let wgt = self.weights[c]
+                        * if quadric_heights {
+                            s.count[c] as f64
+                        } else {
+                            1.0
+                        };
                     num += wgt * (h + step);
                     den += wgt;
                 }
@@ -717,5 +767,200 @@ impl Flow {
             status: Status::Moved,
             channels: taking,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::NoiseSigma;
+    use crate::synthetic::Rng;
+
+    fn run_one(points: &[[f64; 3]], sensor: [f64; 3], params: &Params) -> Outcome {
+        let scans = [ScanInput {
+            name: "s",
+            points,
+            sensor,
+            weight: 1.0,
+        }];
+        denoise(&scans, &[0], params, &Silent).unwrap()
+    }
+
+    fn pure_flow(beta: f64, iterations: usize, update: UpdateMode) -> Params {
+        let mut p = Params::default();
+        p.noise_sigma = NoiseSigma::Given(1e-9);
+        p.flow.beta = beta;
+        p.flow.iterations = iterations;
+        p.flow.fidelity = 0.0;
+        p.flow.update = update;
+        p
+    }
+
+    /// A jittered grid on a plane through `origin` with normal `n`.
+    fn plane(
+        n: Vector3<f64>,
+        origin: Vector3<f64>,
+        side: usize,
+        h: f64,
+        rng: &mut Rng,
+    ) -> Vec<[f64; 3]> {
+        let f = LocalFrame::from_normal(origin, n);
+        let mut out = Vec::new();
+        for i in 0..side {
+            for j in 0..side {
+                let x = (i as f64 - side as f64 / 2.0 + 0.3 * rng.uniform()) * h;
+                let y = (j as f64 - side as f64 / 2.0 + 0.3 * rng.uniform()) * h;
+                let p = f.origin + x * f.u + y * f.v;
+                out.push([p.x, p.y, p.z]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn noiseless_plane_does_not_move() {
+        let mut rng = Rng::new(3);
+        for n in [
+            Vector3::z(),
+            Vector3::new(0.3, -0.8, 0.5).normalize(),
+            Vector3::new(1.0, 1.0, 0.0).normalize(),
+        ] {
+            let origin = Vector3::new(10.0, -4.0, 2.5);
+            let pts = plane(n, origin, 30, 0.01, &mut rng);
+            for update in [UpdateMode::Own, UpdateMode::Consensus] {
+                let mut params = pure_flow(10.0, 3, update);
+                params.flow.fidelity = 0.2;
+                let out = run_one(&pts, (origin + n).into(), &params);
+                for (a, b) in pts.iter().zip(&out.positions[0]) {
+                    let d = (Vector3::from(*a) - Vector3::from(*b)).norm();
+                    assert!(d < 1e-12, "moved by {d}");
+                }
+                for m in &out.normals[0] {
+                    assert!((Vector3::from(*m) - n).norm() < 1e-9);
+                }
+            }
+        }
+    }
+
+    /// Fibonacci-lattice sample of a sphere of radius `rho` at the origin.
+    fn sphere(n: usize, rho: f64) -> Vec<[f64; 3]> {
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                let a = golden * i as f64;
+                [rho * r * a.cos(), rho * r * a.sin(), rho * z]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn noiseless_sphere_of_radius_20r_barely_shrinks() {
+        // σ = 0.01 makes R = 5σ = ρ / 20; the lattice is dense enough that
+        // R > r_kmin (sample spacing ≈ 0.22 R). With R = r_kmin instead, the
+        // linear interpolant's kink at the pinned centre makes the step about
+        // 1.4e-3 R (docs/algorithm.md).
+        let rho = 1.0;
+        let pts = sphere(100_000, rho);
+        for update in [UpdateMode::Own, UpdateMode::Consensus] {
+            let iterations = 3;
+            let mut params = pure_flow(2.0, iterations, update);
+            params.noise_sigma = NoiseSigma::Given(0.01);
+            let out = run_one(&pts, [0.0, 0.0, 5.0], &params);
+            let r = out.report.scales.radius;
+            assert!((rho / r - 20.0).abs() < 1e-9, "ρ/R = {}", rho / r);
+            let mean_shrink: f64 = out.positions[0]
+                .iter()
+                .map(|p| (rho - Vector3::from(*p).norm()).abs())
+                .sum::<f64>()
+                / pts.len() as f64;
+            let per_iteration = mean_shrink / iterations as f64;
+            eprintln!(
+                "{update:?}: sphere ρ = 20 R moves {:.2e} R per iteration",
+                per_iteration / r
+            );
+            assert!(
+                per_iteration < 1e-3 * r,
+                "{update:?}: {per_iteration:e} vs R = {r:e}"
+            );
+        }
+    }
+
+    /// Mean height difference across the step between |x| < R/2 on either side.
+    fn step_contrast(points: &[[f64; 3]], r: f64) -> f64 {
+        let side = |pos: bool| {
+            let v: Vec<f64> = points
+                .iter()
+                .filter(|p| {
+                    p[1].abs() < 0.3
+                        && if pos {
+                            p[0] > 0.0 && p[0] < r / 2.0
+                        } else {
+                            p[0] < 0.0 && p[0] > -r / 2.0
+                        }
+                })
+                .map(|p| p[2])
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        side(true) - side(false)
+    }
+
+    #[test]
+    fn step_edge_survives_large_beta() {
+        let mut rng = Rng::new(11);
+        let h = 0.01;
+        let mut pts = plane(Vector3::z(), Vector3::zeros(), 80, h, &mut rng);
+        let step = 0.01;
+        for p in pts.iter_mut() {
+            if p[0] > 0.0 {
+                p[2] += step;
+            }
+        }
+        let mut contrast = Vec::new();
+        for beta in [0.0, 10.0] {
+            let out = run_one(&pts, [0.0, 0.0, 5.0], &pure_flow(beta, 10, UpdateMode::Own));
+            contrast.push(step_contrast(&out.positions[0], out.report.scales.radius));
+        }
+        eprintln!(
+            "step contrast after 10 iterations: β = 0 {:.5}, β = 10 {:.5} (input {step})",
+            contrast[0], contrast[1]
+        );
+        assert!(
+            contrast[1] > contrast[0] * 1.2,
+            "contrast β=0: {}, β=10: {}",
+            contrast[0],
+            contrast[1]
+        );
+    }
+
+    #[test]
+    fn same_result_for_any_thread_count() {
+        let mut rng = Rng::new(5);
+        let mut pts = sphere(3000, 1.0);
+        for p in pts.iter_mut() {
+            for v in p.iter_mut() {
+                *v += 0.01 * rng.normal();
+            }
+        }
+        let mut params = Params::default();
+        params.flow.iterations = 3;
+        let run = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| run_one(&pts, [0.0, 0.0, 5.0], &params))
+        };
+        let (a, b) = (run(1), run(2));
+        let bits = |o: &Outcome| {
+            o.positions[0]
+                .iter()
+                .flat_map(|p| p.map(f64::to_bits))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.report.sigma.to_bits(), b.report.sigma.to_bits());
     }
 }

@@ -40,7 +40,7 @@ pub fn centre_height_without(
 }
 
 fn fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> Option<f64> {
-    if xs.len() < MIN_SAMPLES + usize::from(skip.is_some()) || !(scale > 0.0) {
+    if xs.len() < MIN_SAMPLES + usize::from(skip.is_some()) || scale.is_nan() || scale <= 0.0 {
         return None;
     }
     let inv = 1.0 / scale;
@@ -65,8 +65,10 @@ fn fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> O
     let chol = ata.cholesky()?;
     let l = chol.l_dirty();
     let diag = (0..6).map(|i| l[(i, i)]);
-    let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| (lo.min(d), hi.max(d)));
-    if !(lo > MIN_CONDITION * hi) {
+    let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
+        (lo.min(d), hi.max(d))
+    });
+    if lo.is_nan() || lo <= MIN_CONDITION * hi {
         return None;
     }
     let coef = chol.solve(&atb);
@@ -93,7 +95,8 @@ mod tests {
 
     #[test]
     fn quadric_is_reproduced() {
-        let (xs, ys, hs) = samples(|x, y| 0.2 + 0.1 * x - 0.3 * y + 0.5 * x * x - 0.2 * x * y + 0.1 * y * y);
+        let (xs, ys, hs) =
+            samples(|x, y| 0.2 + 0.1 * x - 0.3 * y + 0.5 * x * x - 0.2 * x * y + 0.1 * y * y);
         let h = centre_height(&xs, &ys, &hs, 1.0).unwrap();
         assert!((h - 0.2).abs() < 1e-12);
         let h = centre_height_without(&xs, &ys, &hs, 1.0, 24).unwrap();

@@ -122,10 +122,22 @@ impl Pose {
         let r = &self.rotation;
         let t = &self.translation;
         [
-            r[(0, 0)], r[(0, 1)], r[(0, 2)], t.x,
-            r[(1, 0)], r[(1, 1)], r[(1, 2)], t.y,
-            r[(2, 0)], r[(2, 1)], r[(2, 2)], t.z,
-            0.0, 0.0, 0.0, 1.0,
+            r[(0, 0)],
+            r[(0, 1)],
+            r[(0, 2)],
+            t.x,
+            r[(1, 0)],
+            r[(1, 1)],
+            r[(1, 2)],
+            t.y,
+            r[(2, 0)],
+            r[(2, 1)],
+            r[(2, 2)],
+            t.z,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
         ]
     }
 }
@@ -138,7 +150,9 @@ fn rotation_from_quaternion(q: [f64; 4]) -> Result<Matrix3<f64>, PoseError> {
     if quat.norm() < 1e-12 {
         return Err(PoseError::ZeroQuaternion);
     }
-    Ok(*UnitQuaternion::from_quaternion(quat).to_rotation_matrix().matrix())
+    Ok(*UnitQuaternion::from_quaternion(quat)
+        .to_rotation_matrix()
+        .matrix())
 }
 
 /// Serialisable summary of a pose.
@@ -158,7 +172,9 @@ mod tests {
         let h = std::f64::consts::FRAC_1_SQRT_2;
         let q = [0.0, 0.0, h, h];
         let a = Pose::from_translation_quaternion([1.0, 2.0, 3.0], q).unwrap();
-        let m = [0.0, -1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 1.0];
+        let m = [
+            0.0, -1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 1.0,
+        ];
         let b = Pose::from_row_major(&m).unwrap();
         assert!((a.rotation - b.rotation).abs().max() < 1e-12);
         assert_eq!(a.translation, b.translation);
@@ -180,12 +196,27 @@ mod tests {
 
     #[test]
     fn non_rigid_rejected() {
-        let m = [2.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
-        assert!(matches!(Pose::from_row_major(&m), Err(PoseError::NotRigid { .. })));
-        let mirror = [-1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
-        assert!(matches!(Pose::from_row_major(&mirror), Err(PoseError::NotRigid { .. })));
-        let last = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0];
-        assert!(matches!(Pose::from_row_major(&last), Err(PoseError::BadLastRow(_))));
+        let m = [
+            2.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ];
+        assert!(matches!(
+            Pose::from_row_major(&m),
+            Err(PoseError::NotRigid { .. })
+        ));
+        let mirror = [
+            -1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ];
+        assert!(matches!(
+            Pose::from_row_major(&mirror),
+            Err(PoseError::NotRigid { .. })
+        ));
+        let last = [
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0,
+        ];
+        assert!(matches!(
+            Pose::from_row_major(&last),
+            Err(PoseError::BadLastRow(_))
+        ));
         assert_eq!(
             Pose::from_translation_quaternion([0.0; 3], [0.0; 4]),
             Err(PoseError::ZeroQuaternion)

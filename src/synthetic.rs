@@ -125,10 +125,19 @@ pub struct Sensor {
 
 /// World-frame points the sensor sees on `shape`, with Gaussian depth noise
 /// of standard deviation `sigma` along each ray; also the clean hits.
-pub fn scan(shape: &Shape, sensor: &Sensor, sigma: f64, rng: &mut Rng) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+pub fn scan(
+    shape: &Shape,
+    sensor: &Sensor,
+    sigma: f64,
+    rng: &mut Rng,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
     let o = Vector3::from(sensor.position);
     let forward = (Vector3::from(sensor.target) - o).normalize();
-    let helper = if forward.z.abs() < 0.9 { Vector3::z() } else { Vector3::x() };
+    let helper = if forward.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
     let right = forward.cross(&helper).normalize();
     let up = right.cross(&forward);
     let (mut noisy, mut clean) = (Vec::new(), Vec::new());
@@ -157,7 +166,11 @@ pub fn ring_sensors(k: usize, distance: f64, elevation: f64, rays: usize, fov: f
             let a = std::f64::consts::TAU * i as f64 / k as f64;
             let (ce, se) = (elevation.cos(), elevation.sin());
             Sensor {
-                position: [distance * ce * a.cos(), distance * se, distance * ce * a.sin()],
+                position: [
+                    distance * ce * a.cos(),
+                    distance * se,
+                    distance * ce * a.sin(),
+                ],
                 target: [0.0; 3],
                 rays,
                 fov,
@@ -168,7 +181,10 @@ pub fn ring_sensors(k: usize, distance: f64, elevation: f64, rays: usize, fov: f
 
 /// Root mean square of the distances of `points` to `shape`.
 pub fn rms_distance(shape: &Shape, points: &[[f64; 3]]) -> f64 {
-    let sum: f64 = points.iter().map(|p| shape.distance(&Vector3::from(*p)).powi(2)).sum();
+    let sum: f64 = points
+        .iter()
+        .map(|p| shape.distance(&Vector3::from(*p)).powi(2))
+        .sum();
     (sum / points.len().max(1) as f64).sqrt()
 }
 
@@ -179,11 +195,19 @@ mod tests {
     #[test]
     fn clean_hits_lie_on_the_surface() {
         let mut rng = Rng::new(1);
-        for shape in [Shape::Sphere { centre: [0.0; 3], radius: 1.0 }, Shape::Cube { half: 0.7 }] {
+        for shape in [
+            Shape::Sphere {
+                centre: [0.0; 3],
+                radius: 1.0,
+            },
+            Shape::Cube { half: 0.7 },
+        ] {
             for s in ring_sensors(3, 4.0, 0.3, 30, 0.6) {
                 let (noisy, clean) = scan(&shape, &s, 0.01, &mut rng);
                 assert!(!clean.is_empty());
-                assert!(clean.iter().all(|p| shape.distance(&Vector3::from(*p)) < 1e-12));
+                assert!(clean
+                    .iter()
+                    .all(|p| shape.distance(&Vector3::from(*p)) < 1e-12));
                 assert!(rms_distance(&shape, &noisy) > 0.003);
             }
         }
@@ -192,7 +216,10 @@ mod tests {
     #[test]
     fn same_seed_same_points() {
         let s = ring_sensors(1, 4.0, 0.0, 10, 0.5)[0];
-        let shape = Shape::Sphere { centre: [0.0; 3], radius: 1.0 };
+        let shape = Shape::Sphere {
+            centre: [0.0; 3],
+            radius: 1.0,
+        };
         let a = scan(&shape, &s, 0.01, &mut Rng::new(5));
         let b = scan(&shape, &s, 0.01, &mut Rng::new(5));
         assert_eq!(a, b);

@@ -1,2 +1,5 @@
-//! Resampling of scattered local heights onto the shared local-frame grid.
+//! Resampling of scattered local heights onto the shared local-frame grid:
+//! piecewise-linear on a 2D Delaunay triangulation (the reference) or a
+//! normalised Gaussian splat.
 pub mod delaunay;
+pub mod splat;

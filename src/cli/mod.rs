@@ -1,0 +1,418 @@
+//! Argument parsing (clap), progress display and the run/check/denoise commands.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use beltrami::io::config::{self, JobSpec, OutputSpec, ScanSpec};
+use beltrami::job;
+use beltrami::params::{NoiseSigma, Params, UpdateMode};
+use beltrami::pipeline::{IterationStats, Observer};
+use beltrami::report::{JobEntry, JobStatus, RunReport};
+use beltrami::scanset::Pose;
+
+/// Denoise registered 3D scans of one object with the multi-scan patch-space Beltrami flow.
+///
+/// Every registered scan is resampled onto each point's local-frame grid as its own
+/// channel; the flow's metric pools the gradients of all scans. A YAML config describes
+/// scan sets (PLY files and their poses) and parameters; see docs/config.md.
+#[derive(Debug, Parser)]
+#[command(name = "beltrami", version, about, long_about = None)]
+#[command(
+    after_help = "Examples:\n  beltrami check configs/bunny.yaml\n  beltrami run configs/bunny.yaml --report out/report.json\n  beltrami denoise a.ply b.ply -o denoised.ply --sigma auto\n\nExit codes: 0 all jobs succeeded, 1 some job failed, 2 usage or config error."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the jobs of a config file.
+    Run(RunArgs),
+    /// Validate a config, its scan files and poses; print what would run; write nothing.
+    Check(CheckArgs),
+    /// Denoise PLY clouds already in one frame, without a config: each input is one channel.
+    Denoise(DenoiseArgs),
+}
+
+#[derive(Debug, Args)]
+struct Common {
+    /// Worker threads (default: all cores). Results are identical for any count.
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Write the run report as JSON to this file.
+    #[arg(long, value_name = "FILE.json")]
+    report: Option<PathBuf>,
+    /// No progress bar and no summary on stderr (errors are still printed).
+    #[arg(long, short)]
+    quiet: bool,
+    /// Write ASCII PLY instead of binary little-endian.
+    #[arg(long)]
+    ascii: bool,
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// The YAML config (docs/config.md).
+    config: PathBuf,
+    /// Run only the named job (repeatable).
+    #[arg(long = "job", value_name = "NAME")]
+    jobs: Vec<String>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Debug, Args)]
+struct CheckArgs {
+    /// The YAML config (docs/config.md).
+    config: PathBuf,
+    /// Check only the named job (repeatable).
+    #[arg(long = "job", value_name = "NAME")]
+    jobs: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum UpdateArg {
+    Own,
+    Consensus,
+}
+
+#[derive(Debug, Args)]
+struct DenoiseArgs {
+    /// Input PLY files, one channel each, all in the same frame.
+    #[arg(required = true, value_name = "IN.ply")]
+    inputs: Vec<PathBuf>,
+    /// Output PLY with all input points, denoised.
+    #[arg(short, long, value_name = "OUT.ply")]
+    output: PathBuf,
+    /// Noise level σ in world units, or `auto` to estimate it.
+    #[arg(
+        long,
+        value_name = "S|auto",
+        default_value = "auto",
+        allow_hyphen_values = true
+    )]
+    sigma: String,
+    /// Iterations (the smoothing strength).
+    #[arg(long, value_name = "T")]
+    iterations: Option<usize>,
+    /// Edge weight β (dimensionless).
+    #[arg(long, value_name = "B", allow_hyphen_values = true)]
+    beta: Option<f64>,
+    /// Update mode.
+    #[arg(long, value_enum)]
+    update: Option<UpdateArg>,
+    #[command(flatten)]
+    common: Common,
+}
+
+/// Runs the CLI and returns the process exit code.
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    let result = match cli.command {
+        Command::Run(a) => run(a),
+        Command::Check(a) => check(a),
+        Command::Denoise(a) => denoise(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            2
+        }
+    }
+}
+
+fn init_threads(n: Option<usize>) -> Result<usize> {
+    if let Some(n) = n {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("cannot set up the thread pool")?;
+    }
+    Ok(rayon::current_num_threads())
+}
+
+fn select_jobs(cfg: &config::Config, names: &[String]) -> Result<Vec<JobSpec>> {
+    for n in names {
+        if !cfg.jobs.iter().any(|j| &j.name == n) {
+            let known: Vec<&str> = cfg.jobs.iter().map(|j| j.name.as_str()).collect();
+            bail!(
+                "{}: no job named '{n}' (jobs: {})",
+                cfg.path.display(),
+                known.join(", ")
+            );
+        }
+    }
+    Ok(cfg
+        .jobs
+        .iter()
+        .filter(|j| names.is_empty() || names.contains(&j.name))
+        .cloned()
+        .collect())
+}
+
+fn run(a: RunArgs) -> Result<i32> {
+    let cfg = config::load_config(&a.config)?;
+    let jobs = select_jobs(&cfg, &a.jobs)?;
+    let threads = init_threads(a.common.threads)?;
+    run_jobs(Some(cfg.path.clone()), &jobs, &a.common, threads)
+}
+
+fn run_jobs(
+    config: Option<PathBuf>,
+    jobs: &[JobSpec],
+    common: &Common,
+    threads: usize,
+) -> Result<i32> {
+    let mut report = RunReport {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        config,
+        threads,
+        jobs: Vec::new(),
+    };
+    let show = !common.quiet && std::io::stderr().is_terminal();
+    for spec in jobs {
+        let observer = BarObserver::new(&spec.name, show);
+        let clock = Instant::now();
+        let result = job::run_job(spec, common.ascii, &observer);
+        observer.finish();
+        let seconds = clock.elapsed().as_secs_f64();
+        report.jobs.push(match result {
+            Ok(r) => JobEntry {
+                name: spec.name.clone(),
+                status: JobStatus::Succeeded,
+                error: None,
+                report: Some(r),
+                seconds,
+            },
+            Err(e) => {
+                let msg = format!("{:#}", anyhow::Error::new(e));
+                eprintln!("error: job '{}': {msg}", spec.name);
+                JobEntry {
+                    name: spec.name.clone(),
+                    status: JobStatus::Failed,
+                    error: Some(msg),
+                    report: None,
+                    seconds,
+                }
+            }
+        });
+    }
+    if let Some(path) = &common.report {
+        write_report(path, &report)?;
+    }
+    if !common.quiet {
+        eprint!("{}", report.summary());
+    }
+    Ok(if report.all_succeeded() { 0 } else { 1 })
+}
+
+fn write_report(path: &Path, report: &RunReport) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+    }
+    beltrami::io::atomic::write_atomically(path, |w| {
+        serde_json::to_writer_pretty(&mut *w, report).map_err(std::io::Error::other)?;
+        std::io::Write::write_all(w, b"\n")
+    })
+    .with_context(|| format!("{}: cannot write the report", path.display()))
+}
+
+fn check(a: CheckArgs) -> Result<i32> {
+    let cfg = config::load_config(&a.config)?;
+    let jobs = select_jobs(&cfg, &a.jobs)?;
+    let mut failed = 0;
+    for spec in &jobs {
+        println!("job '{}':", spec.name);
+        let mut notes = Vec::new();
+        let loaded = job::check_outputs(spec).and_then(|_| job::load_scans(spec, &mut notes));
+        match loaded {
+            Ok(scans) => {
+                for (i, s) in scans.iter().enumerate() {
+                    let t = &s.pose.translation;
+                    println!(
+                        "  scan {i} '{}': {} ({} points{}), pose t = ({:.6}, {:.6}, {:.6}){}",
+                        s.name,
+                        s.path.display(),
+                        s.world.len(),
+                        if s.dropped_non_finite > 0 {
+                            format!(", {} non-finite dropped", s.dropped_non_finite)
+                        } else {
+                            String::new()
+                        },
+                        t.x,
+                        t.y,
+                        t.z,
+                        if spec.targets.contains(&i) {
+                            ", denoised"
+                        } else {
+                            ", channel only"
+                        },
+                    );
+                }
+                let p = &spec.params;
+                println!(
+                    "  params: noise_sigma {}, k_min {}, k_max {}, grid {}/{} {:?}, beta {}, dt {}, iterations {}, update {:?}, fidelity {}",
+                    match p.noise_sigma {
+                        NoiseSigma::Given(s) => format!("{s}"),
+                        NoiseSigma::Auto => "auto".into(),
+                    },
+                    p.neighbors.k_min,
+                    p.neighbors.k_max,
+                    p.grid.size,
+                    p.grid.window,
+                    p.grid.interpolation,
+                    p.flow.beta,
+                    p.flow.dt,
+                    p.flow.iterations,
+                    p.flow.update,
+                    p.flow.fidelity
+                );
+                for o in job::output_paths(spec) {
+                    println!("  would write {}", o.display());
+                }
+                for n in notes {
+                    println!("  note: {n}");
+                }
+            }
+            Err(e) => {
+                failed += 1;
+                println!("  error: {:#}", anyhow::Error::new(e));
+            }
+        }
+    }
+    println!("{} of {} jobs would run", jobs.len() - failed, jobs.len());
+    Ok(if failed == 0 { 0 } else { 1 })
+}
+
+fn denoise(a: DenoiseArgs) -> Result<i32> {
+    let mut params = Params::default();
+    params.noise_sigma = if a.sigma == "auto" {
+        NoiseSigma::Auto
+    } else {
+        NoiseSigma::Given(a.sigma.parse().with_context(|| {
+            format!(
+                "--sigma: expected a number of world units or `auto`, got '{}'",
+                a.sigma
+            )
+        })?)
+    };
+    if let Some(t) = a.iterations {
+        params.flow.iterations = t;
+    }
+    if let Some(b) = a.beta {
+        params.flow.beta = b;
+    }
+    if let Some(u) = a.update {
+        params.flow.update = match u {
+            UpdateArg::Own => UpdateMode::Own,
+            UpdateArg::Consensus => UpdateMode::Consensus,
+        };
+    }
+    let problems = params.problems();
+    if !problems.is_empty() {
+        let lines: Vec<String> = problems
+            .iter()
+            .map(|p| format!("{}: expected {}", p.field, p.expected))
+            .collect();
+        bail!("invalid parameters:\n  {}", lines.join("\n  "));
+    }
+    let mut scans: Vec<ScanSpec> = Vec::new();
+    for p in &a.inputs {
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "scan".into());
+        let mut name = stem.clone();
+        let mut k = 2;
+        while scans.iter().any(|s| s.name == name) {
+            name = format!("{stem}-{k}");
+            k += 1;
+        }
+        scans.push(ScanSpec {
+            name,
+            path: p.clone(),
+            pose: Pose::identity(),
+            weight: None,
+        });
+    }
+    let spec = JobSpec {
+        name: "denoise".into(),
+        targets: (0..scans.len()).collect(),
+        scans,
+        output: OutputSpec {
+            merged: Some(a.output.clone()),
+            per_scan_dir: None,
+            ascii: a.common.ascii,
+        },
+        params,
+    };
+    let threads = init_threads(a.common.threads)?;
+    run_jobs(None, &[spec], &a.common, threads)
+}
+
+/// Progress bar on a terminal; nothing otherwise.
+struct BarObserver {
+    bar: Option<ProgressBar>,
+}
+
+impl BarObserver {
+    fn new(job: &str, show: bool) -> Self {
+        let bar = show.then(|| {
+            let bar = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
+            let style = ProgressStyle::with_template(
+                "{prefix} [{bar:30}] {pos}/{len} point updates, {msg} ({elapsed}, eta {eta})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+            bar.set_style(style);
+            bar.set_prefix(job.to_string());
+            bar
+        });
+        BarObserver { bar }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+impl Observer for BarObserver {
+    fn phase(&self, name: &str) {
+        if let Some(b) = &self.bar {
+            b.set_message(name.to_string());
+        }
+    }
+    fn progress(&self, done: u64, total: u64) {
+        if let Some(b) = &self.bar {
+            b.set_length(total);
+            b.set_position(done);
+        }
+    }
+    fn iteration(&self, stats: &IterationStats) {
+        if let Some(b) = &self.bar {
+            b.set_message(format!(
+                "iteration {} mean |δ| {:.2e}",
+                stats.iteration, stats.mean_abs_delta
+            ));
+        }
+    }
+}

@@ -1,0 +1,114 @@
+//! The run report: what each job of a run read, derived, did and wrote,
+//! serialised as JSON (`--report FILE.json`) and summarised for people.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use crate::job::JobReport;
+
+/// Outcome of one job.
+#[derive(Debug, Clone, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobStatus {
+    /// All outputs written.
+    Succeeded,
+    /// The job failed; nothing it would have written is left half-done.
+    Failed,
+}
+
+/// One job's entry in the run report.
+#[derive(Debug, Clone, Serialize)]
+pub struct JobEntry {
+    /// Job name.
+    pub name: String,
+    /// Outcome.
+    pub status: JobStatus,
+    /// The error, with its causes, when it failed.
+    pub error: Option<String>,
+    /// Details, when it succeeded.
+    pub report: Option<JobReport>,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// The whole run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// `beltrami` version.
+    pub version: String,
+    /// The config file, when there was one.
+    pub config: Option<PathBuf>,
+    /// Worker threads used.
+    pub threads: usize,
+    /// Jobs in run order.
+    pub jobs: Vec<JobEntry>,
+}
+
+impl RunReport {
+    /// Whether every job succeeded.
+    pub fn all_succeeded(&self) -> bool {
+        self.jobs
+            .iter()
+            .all(|j| matches!(j.status, JobStatus::Succeeded))
+    }
+
+    /// A short human summary, one block per job.
+    pub fn summary(&self) -> String {
+        let mut s = String::new();
+        for j in &self.jobs {
+            match (&j.status, &j.report) {
+                (JobStatus::Succeeded, Some(r)) => {
+                    let d = &r.denoise;
+                    let _ = writeln!(
+                        s,
+                        "job '{}': ok in {:.1} s: {} scans, {} target points, σ = {:.4e}{}, R = {:.4e}, k = {:?}",
+                        j.name,
+                        j.seconds,
+                        r.scans.len(),
+                        r.target_points,
+                        d.sigma,
+                        if d.sigma_estimated { " (estimated)" } else { "" },
+                        d.scales.radius,
+                        d.scales.k_per_scan,
+                    );
+                    if let (Some(first), Some(last)) = (d.iterations.first(), d.iterations.last()) {
+                        let _ = writeln!(
+                            s,
+                            "  {} iterations{}: mean |δ| {:.3e} → {:.3e}; held back (no coverage) {} of {}; mean channels per point {:.2}",
+                            d.iterations.len(),
+                            if d.stopped_early { " (stopped by tol)" } else { "" },
+                            first.mean_abs_delta,
+                            last.mean_abs_delta,
+                            last.held_no_coverage,
+                            r.target_points,
+                            last.mean_channels,
+                        );
+                    }
+                    for o in &r.outputs {
+                        let _ = writeln!(s, "  wrote {}", o.display());
+                    }
+                    for n in &r.notes {
+                        let _ = writeln!(s, "  note: {n}");
+                    }
+                }
+                _ => {
+                    let _ = writeln!(
+                        s,
+                        "job '{}': FAILED: {}",
+                        j.name,
+                        j.error.as_deref().unwrap_or("unknown error")
+                    );
+                }
+            }
+        }
+        let ok = self
+            .jobs
+            .iter()
+            .filter(|j| matches!(j.status, JobStatus::Succeeded))
+            .count();
+        let _ = writeln!(s, "{ok} of {} jobs succeeded", self.jobs.len());
+        s
+    }
+}

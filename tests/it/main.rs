@@ -1,0 +1,4 @@
+//! One integration-test binary: the CLI on small synthetic and real data.
+mod bunny;
+mod cli;
+mod support;
