@@ -89,8 +89,8 @@ impl RunReport {
                     for o in &r.outputs {
                         let _ = writeln!(s, "  wrote {}", o.display());
                     }
-                    for n in &r.notes {
-                        let _ = writeln!(s, "  note: {n}");
+                    for note in group_notes(&r.notes) {
+                        let _ = writeln!(s, "  note: {note}");
                     }
                 }
                 _ => {
@@ -110,5 +110,52 @@ impl RunReport {
             .count();
         let _ = writeln!(s, "{ok} of {} jobs succeeded", self.jobs.len());
         s
+    }
+}
+
+/// Notes of the form `<file>.ply: <message>` grouped by message, in
+/// first-seen order: a message seen in one file keeps its file name, one seen
+/// in several becomes `<message> (in N files)`.
+fn group_notes(notes: &[String]) -> Vec<String> {
+    let mut groups: Vec<(&str, &str, usize)> = Vec::new();
+    for n in notes {
+        let key = n.split_once(".ply: ").map_or(n.as_str(), |(_, msg)| msg);
+        match groups.iter_mut().find(|(k, _, _)| *k == key) {
+            Some((_, _, c)) => *c += 1,
+            None => groups.push((key, n, 1)),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|(key, first, count)| {
+            if count == 1 {
+                first.to_string()
+            } else {
+                format!("{key} (in {count} files)")
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn notes_are_grouped_by_message() {
+        let notes = vec![
+            "/a/x.ply: range_grid: 5 elements".to_string(),
+            "/a/y.ply: range_grid: 5 elements".to_string(),
+            "merged output: property 'q' left out".to_string(),
+            "/a/y.ply: dropped 3 of 9 points".to_string(),
+        ];
+        assert_eq!(
+            group_notes(&notes),
+            vec![
+                "range_grid: 5 elements (in 2 files)",
+                "merged output: property 'q' left out",
+                "/a/y.ply: dropped 3 of 9 points"
+            ]
+        );
     }
 }

@@ -410,7 +410,7 @@ impl Observer for BarObserver {
     fn iteration(&self, stats: &IterationStats) {
         if let Some(b) = &self.bar {
             b.set_message(format!(
-                "iteration {} mean |δ| {:.2e}",
+                "after iteration {}: mean |δ| {:.2e}",
                 stats.iteration, stats.mean_abs_delta
             ));
         }
