@@ -4,9 +4,9 @@
 //! big endian) into a [`PlyCloud`] — the `vertex` element's x/y/z widened to `f64`, every
 //! other scalar vertex property kept unchanged as a typed [`Column`], and, on request, the
 //! triangles of a `face` element — and for writing a [`PlyCloud`] back so that it reads back
-//! bit for bit. Everything else (other elements such as `range_grid`, vertex list
-//! properties, `comment` and `obj_info` lines) is skipped and listed in
-//! [`PlyCloud::ignored`].
+//! bit for bit (in ASCII, but for the sign and payload of NaNs). Everything else (other
+//! elements such as `range_grid`, vertex list properties, `comment` and `obj_info` lines)
+//! is skipped and listed in [`PlyCloud::ignored`].
 //!
 //! Input is treated as untrusted: every failure is a [`PlyError`] naming the file and what
 //! was expected; nothing here panics on bad input, and no buffer is sized from a count in
@@ -14,37 +14,56 @@
 //!
 //! # Use of `ply-rs-bw`
 //!
-//! The payload is decoded record by record with `ply_rs_bw::parser::Parser`
-//! (`read_ascii_element`, `read_little_endian_element`, `read_big_endian_element`) into
-//! compact row types of this module (`VertexRow`, `FaceRow`, `Discard`) that implement
-//! `PropertyAccess`; no per-vertex map is built. The header, however, is parsed here
-//! because `ply-rs-bw`'s own header reader (checked in version 4.0.1)
+//! Binary payloads are decoded record by record with `ply_rs_bw::parser::Parser`
+//! (`read_little_endian_element`, `read_big_endian_element`) into compact row types of
+//! this module (`VertexRow`, `FaceRow`, `Discard`) that implement `PropertyAccess`; no
+//! per-vertex map is built. `ply-rs-bw` caps its list pre-allocation at 65,536 entries, so
+//! an absurd list length in a binary record only costs memory for entries that are
+//! actually present. No panic in `ply-rs-bw` was found: its `unwrap`/`expect` calls on
+//! these paths are guarded, and the property tests below feed it mutated, truncated and
+//! randomly declared files through this module.
+//!
+//! The header and ASCII payloads are parsed here instead, because `ply-rs-bw` (checked in
+//! version 4.0.1)
 //! - reads each header line with an unbounded `read_line`, so a multi-gigabyte file without
-//!   newlines would be loaded into one `String`, and
+//!   newlines would be loaded into one `String`;
 //! - stores elements and properties in an `IndexMap` by name, so duplicate element or
 //!   property names are silently merged (and the next `property` line may then be attached
-//!   to the wrong element), which desynchronises the binary payload.
+//!   to the wrong element), which desynchronises the binary payload;
+//! - reads ASCII values with a grammar of its own (`[+-]digits[.digits][e[+-]digits]`) that
+//!   rejects values real scanners write and Rust parses fine (`nan` for a missing return,
+//!   `inf`, `.5`, `5.`), and that costs about 440 ns per 5-value line.
 //!
-//! For the same first reason ASCII payload lines are read here with a length limit before
-//! being handed to `read_ascii_element`. `ply-rs-bw` itself caps its list pre-allocation
-//! at 65,536 entries, so an absurd list length in a record only costs memory for entries
-//! that are actually present. No panic in `ply-rs-bw` was found: its `unwrap`/`expect`
-//! calls on these paths are guarded, and the property tests below feed it mutated,
-//! truncated and randomly declared files through this module.
+//! # ASCII records
+//!
+//! Each record is one line of at most 16 MiB, split on ASCII whitespace. Its tokens are
+//! parsed in header order by the declared type of each property: `float` and `double` with
+//! Rust's `str::parse` (signs, `.5`, `5.`, exponents, and `nan`, `inf` and `infinity` in
+//! any case; NaN and infinite coordinates are read as such, for a later stage to count or
+//! drop), integers as `i64` and then range checked for the declared width (a leading `+`
+//! is accepted), and a list as its length, parsed by the list's count type, followed by
+//! that many entries. Space for a list is reserved for no more entries than the line can
+//! hold. A missing, extra or unparsable token is an error naming the line, the property
+//! and what was expected. Lines of elements that are not kept (`range_grid`, or `face`
+//! when no faces are wanted) are only counted, without looking at their values, but with
+//! the same line-length limit and end-of-file check.
+//!
+//! The writer prints NaN as `nan` and the infinities as `inf` and `-inf`, so an ASCII file
+//! written here reads back bit for bit except for the sign and payload of NaNs.
 //!
 //! # Measured speed
 //!
 //! `read_ply`, release build, warm page cache, best of 5 runs, on a shared 2-core
-//! development machine:
+//! development machine, 2026-12-13 (runs there vary by up to about 30 %; the figures before
+//! this module's ASCII tokenizer, measured on the same day, are in brackets):
 //! - `data/bunny/bun000.ply` (ASCII, 40,256 vertices, 204,800 `range_grid` records,
-//!   1.99 MB): 24-25 ms (the vertices alone take about 8 ms; the rest is skipping
-//!   `range_grid`).
+//!   1.99 MB): 4.5-7 ms [24-42 ms]; the `range_grid` lines are now only counted.
 //! - `data/bunny/bun_zipper.ply` (ASCII, 35,947 vertices with 5 floats, 69,451 faces,
-//!   3.03 MB): 25 ms skipping the faces, 27 ms reading them.
+//!   3.03 MB): 7-11 ms skipping the faces [25-37 ms], 12-20 ms reading them [27-40 ms].
 //! - Synthetic 10,000,000 points (float x y z, float intensity, uchar red): binary little
-//!   endian (170 MB) 0.56 s to read, 0.61 s to write; ASCII (461 MB) 4.4 s to read, 4.6 s
-//!   to write. ASCII reading is dominated by `ply-rs-bw`'s per-line grammar and number
-//!   parsing (about 440 ns per 5-value line).
+//!   endian (170 MB) 0.6 s to read, 0.4-1.0 s to write; ASCII (461 MB) 2.2 s to read
+//!   [5.1-5.5 s], 4.0-5.1 s to write. ASCII reading is now dominated by Rust's float
+//!   parsing, about 220 ns per 5-value line [510-550 ns].
 
 use std::fmt;
 use std::fs::File;
@@ -989,14 +1008,14 @@ fn shorten(s: &str) -> String {
 }
 
 // ---------------------------------------------------------------------------------------
-// Reading: row types for ply-rs-bw
+// Reading: row types
 // ---------------------------------------------------------------------------------------
 
 /// One vertex: x/y/z plus the other scalar properties as raw bits, in file order.
 ///
-/// `ply-rs-bw` calls the setters in property order, so the k-th non-position scalar set
-/// here belongs to the k-th column. Up to [`INLINE_EXTRAS`] values live inline; only
-/// wider vertices allocate.
+/// `ply-rs-bw` (binary) and [`parse_ascii_record`] (ASCII) call the setters in property
+/// order, so the k-th non-position scalar set here belongs to the k-th column. Up to
+/// [`INLINE_EXTRAS`] values live inline; only wider vertices allocate.
 struct VertexRow {
     xyz: [f64; 3],
     len: usize,
@@ -1110,7 +1129,7 @@ impl PropertyAccess for FaceRow {
     }
 }
 
-/// Row type for skipped elements: zero-sized, ignores every value.
+/// Row type for skipped binary elements: zero-sized, ignores every value.
 struct Discard;
 
 impl PropertyAccess for Discard {
@@ -1128,6 +1147,9 @@ struct SinkError {
     property: Option<String>,
     message: String,
 }
+
+/// A problem on an ASCII line: the property being read (when known) and the message.
+type LineError = (Option<String>, String);
 
 struct RecordReader<'p, R> {
     src: Src<R>,
@@ -1155,19 +1177,38 @@ impl<R: BufRead> RecordReader<'_, R> {
         }
     }
 
-    /// Decodes every record of `elem` with `ply-rs-bw` into `E` and hands it to `sink`.
+    /// The file ended at line `self.line` after `found` of `elem`'s records.
+    fn truncated(&self, elem: &ElemInfo, found: u64) -> PlyError {
+        self.payload_error(
+            elem,
+            PayloadPos::Line(self.line),
+            None,
+            format!(
+                "unexpected end of file: the header declares {} '{}' records, but only {found} \
+                 were found",
+                elem.count, elem.name
+            ),
+        )
+    }
+
+    fn line_too_long(&self, elem: &ElemInfo) -> PlyError {
+        self.payload_error(
+            elem,
+            PayloadPos::Line(self.line),
+            None,
+            format!("line longer than {MAX_ASCII_LINE} bytes"),
+        )
+    }
+
+    /// Decodes every record of `elem` into `E` and hands it to `sink`: ASCII lines with
+    /// [`parse_ascii_record`], binary records with `ply-rs-bw`.
     fn records<E: PropertyAccess>(
         &mut self,
         elem: &ElemInfo,
         mut sink: impl FnMut(E) -> Result<(), SinkError>,
     ) -> Result<(), PlyError> {
-        let def = elem.to_ply_def();
-        let parser = Parser::<E>::new();
         match self.encoding {
             Encoding::Ascii => {
-                // Without list properties the number of values per line is fixed; checking
-                // it catches lines with extra values, which `ply-rs-bw` would ignore.
-                let fixed_width = (!elem.has_list()).then_some(elem.props.len());
                 for i in 0..elem.count {
                     self.line += 1;
                     let at = PayloadPos::Line(self.line);
@@ -1175,26 +1216,8 @@ impl<R: BufRead> RecordReader<'_, R> {
                         .map_err(|e| io_error(self.path, e))?
                     {
                         LineStatus::Line => {}
-                        LineStatus::Eof => {
-                            return Err(self.payload_error(
-                                elem,
-                                at,
-                                None,
-                                format!(
-                                    "unexpected end of file: the header declares {} '{}' \
-                                     records, but only {i} were found",
-                                    elem.count, elem.name
-                                ),
-                            ))
-                        }
-                        LineStatus::TooLong => {
-                            return Err(self.payload_error(
-                                elem,
-                                at,
-                                None,
-                                format!("line longer than {MAX_ASCII_LINE} bytes"),
-                            ))
-                        }
+                        LineStatus::Eof => return Err(self.truncated(elem, i)),
+                        LineStatus::TooLong => return Err(self.line_too_long(elem)),
                     }
                     let Ok(line) = std::str::from_utf8(&self.buf) else {
                         return Err(self.payload_error(
@@ -1204,22 +1227,10 @@ impl<R: BufRead> RecordReader<'_, R> {
                             "line is not valid text (binary data in an ASCII file?)".to_string(),
                         ));
                     };
-                    let width_ok = match fixed_width {
-                        Some(n) => line.split_ascii_whitespace().count() == n,
-                        None => true,
-                    };
-                    let parsed = if width_ok {
-                        parser.read_ascii_element(line, &def).map_err(Some)
-                    } else {
-                        Err(None)
-                    };
-                    let row = match parsed {
-                        Ok(row) => row,
-                        Err(e) => {
-                            let (property, message) = diagnose_ascii_line(line, elem, e.as_ref());
-                            return Err(self.payload_error(elem, at, property, message));
-                        }
-                    };
+                    let mut row = E::new();
+                    if let Err((property, message)) = parse_ascii_record(line, elem, &mut row) {
+                        return Err(self.payload_error(elem, at, property, message));
+                    }
                     sink(row).map_err(|e| self.payload_error(elem, at, e.property, e.message))?;
                 }
             }
@@ -1229,6 +1240,8 @@ impl<R: BufRead> RecordReader<'_, R> {
                     // that may be huge.
                     return Ok(());
                 }
+                let def = elem.to_ply_def();
+                let parser = Parser::<E>::new();
                 let big = self.encoding == Encoding::BinaryBigEndian;
                 for i in 0..elem.count {
                     let at = PayloadPos::Record(i);
@@ -1252,130 +1265,260 @@ impl<R: BufRead> RecordReader<'_, R> {
         }
         Ok(())
     }
-}
 
-/// Checks one ASCII token the way `ply-rs-bw` reads it: its number grammar, then Rust's
-/// `FromStr` for the declared type.
-fn check_token(tok: &str, ty: ScalarType) -> Result<(), String> {
-    let parses = match ty {
-        ScalarType::I8 => tok.parse::<i8>().is_ok(),
-        ScalarType::U8 => tok.parse::<u8>().is_ok(),
-        ScalarType::I16 => tok.parse::<i16>().is_ok(),
-        ScalarType::U16 => tok.parse::<u16>().is_ok(),
-        ScalarType::I32 => tok.parse::<i32>().is_ok(),
-        ScalarType::U32 => tok.parse::<u32>().is_ok(),
-        ScalarType::F32 => tok.parse::<f32>().is_ok(),
-        ScalarType::F64 => tok.parse::<f64>().is_ok(),
-    };
-    if is_ply_number(tok) && parses {
+    /// Skips every record of an element the caller does not keep.
+    ///
+    /// Binary records are decoded and discarded. ASCII records are only counted as lines,
+    /// without looking at their values, but with the same line-length limit and the same
+    /// end-of-file check as records that are read.
+    fn skip_records(&mut self, elem: &ElemInfo) -> Result<(), PlyError> {
+        if self.encoding != Encoding::Ascii {
+            return self.records::<Discard>(elem, |_| Ok(()));
+        }
+        let mut found = 0u64;
+        // Bytes of the current line seen so far, newline excluded.
+        let mut partial = 0usize;
+        while found < elem.count {
+            let chunk = match self.src.fill_buf() {
+                Ok(chunk) => chunk,
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => return Err(io_error(self.path, e)),
+            };
+            if chunk.is_empty() {
+                // A last line without a newline is still a record.
+                if partial > 0 {
+                    found += 1;
+                    self.line += 1;
+                }
+                if found < elem.count {
+                    self.line += 1;
+                    return Err(self.truncated(elem, found));
+                }
+                break;
+            }
+            let mut used = 0usize;
+            let mut too_long = false;
+            while found < elem.count {
+                let rest = chunk.get(used..).unwrap_or_default();
+                match rest.iter().position(|&b| b == b'\n') {
+                    Some(k) => {
+                        if partial + k > MAX_ASCII_LINE {
+                            too_long = true;
+                            break;
+                        }
+                        partial = 0;
+                        used += k + 1;
+                        found += 1;
+                        self.line += 1;
+                    }
+                    None => {
+                        partial += rest.len();
+                        used = chunk.len();
+                        too_long = partial > MAX_ASCII_LINE;
+                        break;
+                    }
+                }
+            }
+            self.src.consume(used);
+            if too_long {
+                self.line += 1;
+                return Err(self.line_too_long(elem));
+            }
+        }
         Ok(())
-    } else {
-        Err(format!("'{}' is not a valid {ty} value", shorten(tok)))
     }
 }
 
-/// `[+-]?digits(.digits)?([eE][+-]?digits)?`, the number syntax `ply-rs-bw` accepts.
-fn is_ply_number(tok: &str) -> bool {
-    fn digits(b: &[u8]) -> usize {
-        b.iter().take_while(|c| c.is_ascii_digit()).count()
-    }
-    let b = tok.as_bytes();
-    let mut i = usize::from(matches!(b.first(), Some(b'+' | b'-')));
-    let n = digits(&b[i..]);
-    if n == 0 {
-        return false;
-    }
-    i += n;
-    if b.get(i) == Some(&b'.') {
-        let n = digits(&b[i + 1..]);
-        if n == 0 {
-            return false;
-        }
-        i += 1 + n;
-    }
-    if matches!(b.get(i), Some(b'e' | b'E')) {
-        i += 1;
-        if matches!(b.get(i), Some(b'+' | b'-')) {
-            i += 1;
-        }
-        let n = digits(&b[i..]);
-        if n == 0 {
-            return false;
-        }
-        i += n;
-    }
-    i == b.len()
+/// A scalar type as read from one ASCII token.
+trait AsciiValue: Sized {
+    const TYPE: ScalarType;
+    /// Parses `tok`; the error says what was wrong.
+    fn parse_token(tok: &str) -> Result<Self, String>;
 }
 
-/// Finds the first problem in an ASCII record line, naming the property where possible.
-fn diagnose_ascii_line(
+fn invalid_token(tok: &str, ty: ScalarType) -> String {
+    format!("'{}' is not a valid {ty} value", shorten(tok))
+}
+
+// Integers of every declared width (at most 32 bits) are parsed as i64 and then range
+// checked, so that an out-of-range value is reported as such, a leading '+' is accepted
+// and `-0` reads as 0 for unsigned types too.
+macro_rules! ascii_integer {
+    ($($t:ty => $ty:ident),*) => {$(
+        impl AsciiValue for $t {
+            const TYPE: ScalarType = ScalarType::$ty;
+            #[inline]
+            fn parse_token(tok: &str) -> Result<Self, String> {
+                let out_of_range = || {
+                    format!(
+                        "{} (out of range {} to {})",
+                        invalid_token(tok, Self::TYPE),
+                        <$t>::MIN,
+                        <$t>::MAX
+                    )
+                };
+                match tok.parse::<i64>() {
+                    Ok(v) => <$t>::try_from(v).map_err(|_| out_of_range()),
+                    Err(e) => Err(match e.kind() {
+                        std::num::IntErrorKind::PosOverflow
+                        | std::num::IntErrorKind::NegOverflow => out_of_range(),
+                        _ => invalid_token(tok, Self::TYPE),
+                    }),
+                }
+            }
+        }
+    )*};
+}
+ascii_integer!(i8 => I8, u8 => U8, i16 => I16, u16 => U16, i32 => I32, u32 => U32);
+
+// Floats use Rust's own syntax: signs, `.5`, `5.`, exponents, and `nan`, `inf` and
+// `infinity` in any case.
+macro_rules! ascii_float {
+    ($($t:ty => $ty:ident),*) => {$(
+        impl AsciiValue for $t {
+            const TYPE: ScalarType = ScalarType::$ty;
+            #[inline]
+            fn parse_token(tok: &str) -> Result<Self, String> {
+                tok.parse::<$t>().map_err(|_| invalid_token(tok, Self::TYPE))
+            }
+        }
+    )*};
+}
+ascii_float!(f32 => F32, f64 => F64);
+
+/// Parses one ASCII record line into `row`, property by property in header order.
+///
+/// Tokens are separated by ASCII whitespace; each is parsed by its property's declared
+/// type. A list is its length (parsed by the list's count type) followed by that many
+/// entries. Missing and extra tokens are errors.
+fn parse_ascii_record<E: PropertyAccess>(
     line: &str,
     elem: &ElemInfo,
-    parser_error: Option<&ParseError>,
-) -> (Option<String>, String) {
-    let expected = if elem.has_list() {
-        String::new()
-    } else {
-        format!(" (expected {} values per line)", elem.props.len())
+    row: &mut E,
+) -> Result<(), LineError> {
+    let expected = || {
+        if elem.has_list() {
+            String::new()
+        } else {
+            format!(" (expected {} values per line)", elem.props.len())
+        }
     };
     let mut toks = line.split_ascii_whitespace();
     for p in &elem.props {
+        let name = p.name.as_str();
         let Some(tok) = toks.next() else {
-            return (
+            return Err((
                 Some(p.name.clone()),
                 format!(
-                    "line ends before property '{}' ({}){expected}",
-                    p.name, p.kind
+                    "line ends before property '{name}' ({}){}",
+                    p.kind,
+                    expected()
                 ),
-            );
+            ));
         };
-        match p.kind {
-            PropKind::Scalar(t) => {
-                if let Err(m) = check_token(tok, t) {
-                    return (Some(p.name.clone()), m);
-                }
+        let done = match p.kind {
+            PropKind::Scalar(t) => set_scalar(row, name, t, tok),
+            PropKind::List(c, t) => {
+                list_len(tok, c).and_then(|n| set_list(row, name, t, n, &mut toks, line.len()))
             }
-            PropKind::List(_, t) => {
-                let n = match tok.parse::<usize>() {
-                    Ok(n) if is_ply_number(tok) => n,
-                    _ => {
-                        return (
-                            Some(p.name.clone()),
-                            format!(
-                                "list length '{}' is not a non-negative integer",
-                                shorten(tok)
-                            ),
-                        )
-                    }
-                };
-                for j in 0..n {
-                    let Some(tok) = toks.next() else {
-                        return (
-                            Some(p.name.clone()),
-                            format!("list declares {n} entries, but the line has only {j}"),
-                        );
-                    };
-                    if let Err(m) = check_token(tok, t) {
-                        return (Some(p.name.clone()), format!("list entry {j}: {m}"));
-                    }
-                }
-            }
-        }
+        };
+        done.map_err(|m| (Some(p.name.clone()), m))?;
     }
-    if let Some(tok) = toks.next() {
-        return (
+    match toks.next() {
+        Some(tok) => Err((
             None,
             format!(
-                "unexpected extra value '{}' after the last property{expected}",
-                shorten(tok)
+                "unexpected extra value '{}' after the last property{}",
+                shorten(tok),
+                expected()
             ),
-        );
+        )),
+        None => Ok(()),
     }
-    let detail = match parser_error {
-        Some(e) => e.to_string().replace(['\n', '\t'], " "),
-        None => "malformed line".to_string(),
+}
+
+#[inline]
+fn set_scalar<E: PropertyAccess>(
+    row: &mut E,
+    name: &str,
+    ty: ScalarType,
+    tok: &str,
+) -> Result<(), String> {
+    // The setters' `PropertyAccessResult` only says whether the row kept the value.
+    match ty {
+        ScalarType::I8 => row.set_char(name, i8::parse_token(tok)?),
+        ScalarType::U8 => row.set_uchar(name, u8::parse_token(tok)?),
+        ScalarType::I16 => row.set_short(name, i16::parse_token(tok)?),
+        ScalarType::U16 => row.set_ushort(name, u16::parse_token(tok)?),
+        ScalarType::I32 => row.set_int(name, i32::parse_token(tok)?),
+        ScalarType::U32 => row.set_uint(name, u32::parse_token(tok)?),
+        ScalarType::F32 => row.set_float(name, f32::parse_token(tok)?),
+        ScalarType::F64 => row.set_double(name, f64::parse_token(tok)?),
     };
-    (None, format!("malformed line: {detail}"))
+    Ok(())
+}
+
+/// Parses a list length token by the list's count type.
+fn list_len(tok: &str, count_type: ScalarType) -> Result<usize, String> {
+    let n = match count_type {
+        ScalarType::I8 => i8::parse_token(tok).map(i64::from),
+        ScalarType::U8 => u8::parse_token(tok).map(i64::from),
+        ScalarType::I16 => i16::parse_token(tok).map(i64::from),
+        ScalarType::U16 => u16::parse_token(tok).map(i64::from),
+        ScalarType::I32 => i32::parse_token(tok).map(i64::from),
+        ScalarType::U32 => u32::parse_token(tok).map(i64::from),
+        // Rejected by the header parser.
+        ScalarType::F32 | ScalarType::F64 => Err(format!(
+            "list count type {count_type} is not an integer type"
+        )),
+    }
+    .map_err(|m| format!("list length: {m}"))?;
+    usize::try_from(n).map_err(|_| {
+        format!(
+            "list length '{}' is not a non-negative integer",
+            shorten(tok)
+        )
+    })
+}
+
+/// Reads `n` list entries from `toks`. Space is reserved for no more entries than a line
+/// of `line_len` bytes can hold, whatever `n` says.
+fn list_values<'a, T: AsciiValue>(
+    toks: &mut impl Iterator<Item = &'a str>,
+    n: usize,
+    line_len: usize,
+) -> Result<Vec<T>, String> {
+    let mut values = Vec::with_capacity(n.min(line_len / 2 + 1));
+    for j in 0..n {
+        let Some(tok) = toks.next() else {
+            return Err(format!(
+                "list declares {n} entries, but the line has only {j}"
+            ));
+        };
+        values.push(T::parse_token(tok).map_err(|m| format!("list entry {j}: {m}"))?);
+    }
+    Ok(values)
+}
+
+fn set_list<'a, E: PropertyAccess>(
+    row: &mut E,
+    name: &str,
+    item: ScalarType,
+    n: usize,
+    toks: &mut impl Iterator<Item = &'a str>,
+    line_len: usize,
+) -> Result<(), String> {
+    match item {
+        ScalarType::I8 => row.set_list_char(name, list_values(toks, n, line_len)?),
+        ScalarType::U8 => row.set_list_uchar(name, list_values(toks, n, line_len)?),
+        ScalarType::I16 => row.set_list_short(name, list_values(toks, n, line_len)?),
+        ScalarType::U16 => row.set_list_ushort(name, list_values(toks, n, line_len)?),
+        ScalarType::I32 => row.set_list_int(name, list_values(toks, n, line_len)?),
+        ScalarType::U32 => row.set_list_uint(name, list_values(toks, n, line_len)?),
+        ScalarType::F32 => row.set_list_float(name, list_values(toks, n, line_len)?),
+        ScalarType::F64 => row.set_list_double(name, list_values(toks, n, line_len)?),
+    };
+    Ok(())
 }
 
 /// Explains a binary decoding failure after `consumed` bytes of the record.
@@ -1731,7 +1874,7 @@ fn read_impl<R: BufRead>(
             }
             faces = Some(tris);
         } else {
-            rr.records::<Discard>(elem, |_| Ok(()))?;
+            rr.skip_records(elem)?;
             ignored.push(format!("{}: {} elements", elem.name, elem.count));
         }
     }
@@ -1765,7 +1908,7 @@ fn read_impl<R: BufRead>(
 /// [`PlyError::InvalidCloud`] if the cloud cannot be written (see [`write_ply_to`]), and
 /// [`PlyError::Io`] for I/O failures, including a missing destination folder.
 pub fn write_ply(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<(), PlyError> {
-    validate_cloud(cloud, encoding).map_err(|message| PlyError::InvalidCloud {
+    validate_cloud(cloud).map_err(|message| PlyError::InvalidCloud {
         path: path.to_path_buf(),
         message,
     })?;
@@ -1777,22 +1920,23 @@ pub fn write_ply(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<()
 /// The vertex element holds x, y, z as `float` or `double` (per `position_type`; for F32
 /// each coordinate is cast to f32) followed by every column with its own type; faces, if
 /// any, are written as `element face` with `property list uchar int vertex_indices`. ASCII
-/// numbers are printed in Rust's shortest round-trip form, so they read back bit for bit.
+/// numbers are printed in Rust's shortest round-trip form, so they read back bit for bit;
+/// NaN is written as `nan` and the infinities as `inf` and `-inf`, which read back as NaN
+/// (sign and payload not kept) and as the same infinities. Binary output keeps every bit.
 ///
 /// # Errors
 ///
 /// An `InvalidInput` error, before anything is written, if: `position_type` is not F32/F64,
 /// a column's length differs from the number of positions, a column name is empty,
 /// contains whitespace or non-printable/non-ASCII characters, is x/y/z or repeats another,
-/// a face index is out of range or above `i32::MAX`, a finite coordinate does not fit in
-/// f32 when writing F32, or (ASCII only) a value is NaN or infinite. Otherwise any error of
-/// `w`.
+/// a face index is out of range or above `i32::MAX`, or a finite coordinate does not fit
+/// in f32 when writing F32. Otherwise any error of `w`.
 pub fn write_ply_to<W: std::io::Write>(
     mut w: W,
     cloud: &PlyCloud,
     encoding: Encoding,
 ) -> Result<(), std::io::Error> {
-    validate_cloud(cloud, encoding).map_err(|m| io::Error::new(ErrorKind::InvalidInput, m))?;
+    validate_cloud(cloud).map_err(|m| io::Error::new(ErrorKind::InvalidInput, m))?;
     write_unchecked(&mut w, cloud, encoding)
 }
 
@@ -1800,14 +1944,13 @@ fn valid_identifier(name: &str) -> bool {
     !name.is_empty() && name.bytes().all(|b| b.is_ascii_graphic())
 }
 
-fn validate_cloud(cloud: &PlyCloud, encoding: Encoding) -> Result<(), String> {
+fn validate_cloud(cloud: &PlyCloud) -> Result<(), String> {
     let n = cloud.positions.len();
     let f32_positions = match cloud.position_type {
         ScalarType::F32 => true,
         ScalarType::F64 => false,
         other => return Err(format!("position_type must be F32 or F64, not {other}")),
     };
-    let ascii = encoding == Encoding::Ascii;
     let mut names: Vec<&str> = Vec::with_capacity(cloud.columns.len());
     for col in &cloud.columns {
         if !valid_identifier(&col.name) {
@@ -1834,37 +1977,15 @@ fn validate_cloud(cloud: &PlyCloud, encoding: Encoding) -> Result<(), String> {
                 col.data.len()
             ));
         }
-        if ascii {
-            let bad = match &col.data {
-                ColumnData::F32(v) => v.iter().position(|x| !x.is_finite()),
-                ColumnData::F64(v) => v.iter().position(|x| !x.is_finite()),
-                _ => None,
-            };
-            if let Some(i) = bad {
-                return Err(format!(
-                    "column '{}' value {i} is not finite; ASCII PLY cannot hold NaN or infinity",
-                    col.name
-                ));
-            }
-        }
     }
-    for (i, p) in cloud.positions.iter().enumerate() {
-        for (axis, &v) in ["x", "y", "z"].iter().zip(p) {
-            let written_finite = if f32_positions {
-                let c = v as f32;
-                if v.is_finite() && !c.is_finite() {
+    if f32_positions {
+        for (i, p) in cloud.positions.iter().enumerate() {
+            for (axis, &v) in ["x", "y", "z"].iter().zip(p) {
+                if v.is_finite() && !(v as f32).is_finite() {
                     return Err(format!(
                         "point {i}: {axis} = {v} does not fit in a float (position_type F32)"
                     ));
                 }
-                c.is_finite()
-            } else {
-                v.is_finite()
-            };
-            if ascii && !written_finite {
-                return Err(format!(
-                    "point {i}: {axis} is not finite; ASCII PLY cannot hold NaN or infinity"
-                ));
             }
         }
     }
@@ -1903,8 +2024,27 @@ macro_rules! impl_wire {
 }
 impl_wire!(i8, u8, i16, u16, i32, u32, f32, f64);
 
-/// Shortest round-trip decimal; exponent form for very large or small magnitudes.
+/// `nan`, `inf` or `-inf` for a value that is not finite (the reader parses these back;
+/// the sign and payload of a NaN are not kept).
+fn non_finite_text(v: f64) -> Option<&'static [u8]> {
+    if v.is_nan() {
+        Some(b"nan")
+    } else if v == f64::INFINITY {
+        Some(b"inf")
+    } else if v == f64::NEG_INFINITY {
+        Some(b"-inf")
+    } else {
+        None
+    }
+}
+
+/// Shortest round-trip decimal; exponent form for very large or small magnitudes;
+/// `nan`, `inf`, `-inf` for the non-finite values.
 fn put_f64(out: &mut Vec<u8>, v: f64) -> io::Result<()> {
+    if let Some(text) = non_finite_text(v) {
+        out.extend_from_slice(text);
+        return Ok(());
+    }
     let a = v.abs();
     if a != 0.0 && !(1e-5..1e16).contains(&a) {
         write!(out, "{v:e}")
@@ -1914,6 +2054,10 @@ fn put_f64(out: &mut Vec<u8>, v: f64) -> io::Result<()> {
 }
 
 fn put_f32(out: &mut Vec<u8>, v: f32) -> io::Result<()> {
+    if let Some(text) = non_finite_text(f64::from(v)) {
+        out.extend_from_slice(text);
+        return Ok(());
+    }
     let a = v.abs();
     if a != 0.0 && !(1e-5..1e16).contains(&a) {
         write!(out, "{v:e}")
@@ -2074,7 +2218,8 @@ mod tests {
         let sized = read_sized(name, bytes, opts);
         let stream = read_stream(name, bytes, opts);
         match (&sized, &stream) {
-            (Ok(a), Ok(b)) => assert_eq!(a, b),
+            // Compared through `Debug` so that NaN matches NaN (and -0.0 still differs from 0.0).
+            (Ok(a), Ok(b)) => assert_eq!(format!("{a:?}"), format!("{b:?}")),
             (Err(_), Err(_)) => {}
             _ => panic!("sized and stream reads disagree: {sized:?} vs {stream:?}"),
         }
@@ -2342,15 +2487,25 @@ mod tests {
 
     #[test]
     fn list_of_255_in_truncated_ascii() {
-        for opts in [NO_FACES, WITH_FACES] {
-            let (e, s) = err_text(read_both(fixture!("list255_truncated_ascii.ply"), &opts));
-            assert!(
-                matches!(&e, PlyError::Payload { element, at: PayloadPos::Line(13), property: Some(p), .. }
-                    if element == "face" && p == "vertex_indices"),
-                "{e:?}"
-            );
-            assert!(s.contains("255 entries") && s.contains("only 3"), "{s}");
-        }
+        let fixture = fixture!("list255_truncated_ascii.ply");
+        let (e, s) = err_text(read_both(fixture, &WITH_FACES));
+        assert!(
+            matches!(&e, PlyError::Payload { element, at: PayloadPos::Line(13), property: Some(p), .. }
+                if element == "face" && p == "vertex_indices"),
+            "{e:?}"
+        );
+        assert!(s.contains("255 entries") && s.contains("only 3"), "{s}");
+        // Skipped, the face lines are only counted: the missing second face is still found.
+        let (e, s) = err_text(read_both(fixture, &NO_FACES));
+        assert!(
+            matches!(&e, PlyError::Payload { element, at: PayloadPos::Line(14), property: None, .. }
+                if element == "face"),
+            "{e:?}"
+        );
+        assert!(
+            s.contains("end of file") && s.contains("declares 2 'face'") && s.contains("only 1"),
+            "{s}"
+        );
     }
 
     #[test]
@@ -2471,14 +2626,40 @@ mod tests {
                 "'256' is not a valid uchar",
             ),
             (
-                "0 0 0 1\n0 0 nan 1\n",
-                Some("z"),
-                "'nan' is not a valid float",
+                "0 0 0 1\n0 0 0 -1\n",
+                Some("red"),
+                "'-1' is not a valid uchar value (out of range 0 to 255)",
             ),
             (
-                "0 0 0 1\n0 .5 0 1\n",
-                Some("y"),
-                "'.5' is not a valid float",
+                "0 0 0 1\n0 0 0 99999999999999999999\n",
+                Some("red"),
+                "out of range 0 to 255",
+            ),
+            (
+                "0 0 0 1\n0 0 0 1.0\n",
+                Some("red"),
+                "'1.0' is not a valid uchar",
+            ),
+            (
+                "0 0 0 1\n0 0 0 0x1\n",
+                Some("red"),
+                "'0x1' is not a valid uchar",
+            ),
+            (
+                "0 0 0 1\n0 0 nano 1\n",
+                Some("z"),
+                "'nano' is not a valid float",
+            ),
+            ("0 0 0 1\n0 0 . 1\n", Some("z"), "'.' is not a valid float"),
+            (
+                "0 0 0 1\n0 0 1e 1\n",
+                Some("z"),
+                "'1e' is not a valid float",
+            ),
+            (
+                "0 0 0 1\n0 0 1,5 1\n",
+                Some("z"),
+                "'1,5' is not a valid float",
             ),
         ];
         for (payload, prop, needle) in cases {
@@ -2496,6 +2677,244 @@ mod tests {
             }
             assert!(s.contains(needle), "{payload:?}: {s}");
         }
+    }
+
+    #[test]
+    fn ascii_reads_rust_number_syntax() {
+        let text = format!(
+            "ply\nformat ascii 1.0\nelement vertex 4\n{XYZ}property double w\nproperty uchar red\n\
+             property short s\nend_header\n\
+             0 .5 nan 5. +1 -0\n\
+             -inf inf infinity -Infinity 255 +32767\n\
+             NaN -nan +1.0 1E+3 -0 -32768\n\
+             \t-.5e-3   +.25 INF nan 007 -00 \r\n"
+        );
+        let c = read_str(&text, &NO_FACES).unwrap();
+        let inf = f64::INFINITY;
+        let p = &c.positions;
+        assert_eq!(p[0][..2], [0.0, 0.5]);
+        assert!(p[0][2].is_nan());
+        assert_eq!(p[1], [-inf, inf, inf]);
+        assert!(p[2][0].is_nan() && p[2][1].is_nan());
+        assert_eq!(p[2][2], 1.0);
+        assert_eq!(p[3], [f64::from(-0.5e-3f32), 0.25, inf]);
+        match &c.column("w").unwrap().data {
+            ColumnData::F64(w) => {
+                assert_eq!(w[..3], [5.0, -inf, 1000.0]);
+                assert!(w[3].is_nan());
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(
+            c.column("red").unwrap().data,
+            ColumnData::U8(vec![1, 255, 0, 7])
+        );
+        assert_eq!(
+            c.column("s").unwrap().data,
+            ColumnData::I16(vec![0, 32767, -32768, 0])
+        );
+        // The example of the module documentation.
+        let c = read_str(
+            &format!("ply\nformat ascii 1.0\nelement vertex 1\n{XYZ}end_header\n0 .5 nan\n"),
+            &NO_FACES,
+        )
+        .unwrap();
+        assert_eq!(c.positions[0][1], 0.5);
+        assert!(c.positions[0][2].is_nan());
+    }
+
+    #[test]
+    fn ascii_list_lengths_follow_the_count_type() {
+        let head = format!("ply\nformat ascii 1.0\nelement vertex 3\n{XYZ}");
+        let verts = "0 0 0\n1 0 0\n0 1 0\n";
+        let face = |list: &str, line: &str| {
+            format!(
+                "{head}element face 1\nproperty {list} vertex_indices\nend_header\n{verts}{line}\n"
+            )
+        };
+        let ok = read_str(&face("list uchar int", "+3 0 +1 2"), &WITH_FACES).unwrap();
+        assert_eq!(ok.faces, Some(vec![[0, 1, 2]]));
+        let ok = read_str(&face("list char ushort", "4 0 1 2 0"), &WITH_FACES).unwrap();
+        assert_eq!(ok.faces, Some(vec![[0, 1, 2], [0, 2, 0]]));
+        let cases = [
+            (
+                "list uchar int",
+                "256 0 1 2",
+                "list length: '256' is not a valid uchar value (out of range 0 to 255)",
+            ),
+            (
+                "list char int",
+                "128 0 1 2",
+                "list length: '128' is not a valid char value (out of range -128 to 127)",
+            ),
+            (
+                "list int int",
+                "-1 0 1 2",
+                "list length '-1' is not a non-negative integer",
+            ),
+            (
+                "list uchar int",
+                "three 0 1 2",
+                "list length: 'three' is not a valid uchar value",
+            ),
+            (
+                "list uint int",
+                "4294967295 0 1 2",
+                "list declares 4294967295 entries, but the line has only 3",
+            ),
+            (
+                "list uchar int",
+                "3 0 x 2",
+                "list entry 1: 'x' is not a valid int value",
+            ),
+            (
+                "list uchar uchar",
+                "3 0 1 300",
+                "list entry 2: '300' is not a valid uchar value (out of range 0 to 255)",
+            ),
+            (
+                "list uchar int",
+                "3 0 1 2 0",
+                "unexpected extra value '0' after the last property",
+            ),
+        ];
+        for (list, line, needle) in cases {
+            let (e, s) = err_text(read_str(&face(list, line), &WITH_FACES));
+            assert!(
+                matches!(&e, PlyError::Payload { element, at: PayloadPos::Line(13), .. } if element == "face"),
+                "{line}: {e:?}"
+            );
+            assert!(s.contains(needle), "{line}: {s}");
+            // Not requested: the line is only counted.
+            assert!(read_str(&face(list, line), &NO_FACES).is_ok(), "{line}");
+        }
+    }
+
+    /// Reads through a `BufReader` with a tiny buffer, so that lines straddle refills.
+    fn read_small_buffer(bytes: &[u8], opts: &ReadOptions) -> Result<PlyCloud, PlyError> {
+        read_ply_from(
+            BufReader::with_capacity(5, Cursor::new(bytes)),
+            Path::new("small.ply"),
+            opts,
+        )
+    }
+
+    #[test]
+    fn skipped_ascii_elements_are_counted_not_parsed() {
+        let head =
+            "ply\nformat ascii 1.0\nelement range_grid 3\nproperty list uchar int vertex_indices\n\
+                    element vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
+                    element extra 2\nproperty int a\nend_header\n";
+        // Skipped lines are not tokenised, so their content does not matter.
+        let text = format!("{head}1 0\nnot numbers at all\n\n1 2 3\n4 5 6\n7\n8 9");
+        let c = read_str(&text, &NO_FACES).unwrap();
+        assert_eq!(c.positions, vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+        assert_eq!(
+            c.ignored,
+            ["range_grid: 3 elements", "extra: 2 elements"].map(String::from)
+        );
+        assert_eq!(
+            format!(
+                "{:?}",
+                read_small_buffer(text.as_bytes(), &NO_FACES).unwrap()
+            ),
+            format!("{c:?}")
+        );
+        // Line numbers continue correctly after a skipped element.
+        let text = format!("{head}1 0\n\n\n1 2 3\n4 5 x\n7\n8\n");
+        for r in [
+            read_str(&text, &NO_FACES),
+            read_small_buffer(text.as_bytes(), &NO_FACES),
+        ] {
+            let (e, s) = err_text(r);
+            assert!(
+                matches!(&e, PlyError::Payload { element, at: PayloadPos::Line(16), property: Some(p), .. }
+                    if element == "vertex" && p == "z"),
+                "{e:?}"
+            );
+            assert!(s.contains("'x' is not a valid float"), "{s}");
+        }
+        // Truncation of a skipped element is found, also of the last one (in a stream: with a
+        // known size these counts are already rejected before reading).
+        for (payload, element, line, found) in [
+            ("1 0\n", "range_grid", 13, 1),
+            ("1 0\n\n\n1 2 3\n4 5 6\n7", "extra", 18, 1),
+            ("1 0\n\n\n1 2 3\n4 5 6\n", "extra", 17, 0),
+        ] {
+            let text = format!("{head}{payload}");
+            for r in [
+                read_stream("inline.ply", text.as_bytes(), &NO_FACES),
+                read_small_buffer(text.as_bytes(), &NO_FACES),
+            ] {
+                let (e, s) = err_text(r);
+                assert!(
+                    matches!(&e, PlyError::Payload { element: el, at: PayloadPos::Line(l), property: None, .. }
+                        if el == element && *l == line),
+                    "{payload:?}: {e:?}"
+                );
+                assert!(
+                    s.contains("end of file") && s.contains(&format!("only {found} were")),
+                    "{payload:?}: {s}"
+                );
+            }
+        }
+        // Every fixture reads the same through a tiny buffer.
+        for (name, bytes) in [
+            fixture!("range_grid_small.ply"),
+            fixture!("mesh_faces.ply"),
+            fixture!("list255_truncated_ascii.ply"),
+            fixture!("wrong_count.ply"),
+            fixture!("face_out_of_range.ply"),
+            fixture!("garbage_payload.ply"),
+        ] {
+            for opts in [NO_FACES, WITH_FACES] {
+                let small = read_small_buffer(bytes, &opts);
+                let normal = read_ply_from(Cursor::new(bytes), Path::new("small.ply"), &opts);
+                assert_eq!(format!("{small:?}"), format!("{normal:?}"), "{name}");
+            }
+        }
+    }
+
+    #[test]
+    fn ascii_line_length_limit_in_read_and_skipped_elements() {
+        let head = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                    property float z\nelement range_grid 1\nproperty list uchar int vertex_indices\n\
+                    end_header\n";
+        // `1 2 3` padded with spaces to `len` bytes, newline excluded.
+        let padded = |len: usize| format!("1 2 3{}", " ".repeat(len - 5));
+        for (vertex, grid, ok, element) in [
+            (MAX_ASCII_LINE, MAX_ASCII_LINE, true, ""),
+            (MAX_ASCII_LINE + 1, 5, false, "vertex"),
+            (5, MAX_ASCII_LINE + 1, false, "range_grid"),
+        ] {
+            let text = format!("{head}{}\n{}\n", padded(vertex), padded(grid));
+            let bytes = text.as_bytes();
+            for r in [
+                read_sized("long.ply", bytes, &NO_FACES),
+                read_stream("long.ply", bytes, &NO_FACES),
+                read_ply_from(
+                    BufReader::with_capacity(4096, Cursor::new(bytes)),
+                    Path::new("long.ply"),
+                    &NO_FACES,
+                ),
+            ] {
+                if ok {
+                    assert_eq!(r.unwrap().positions, vec![[1.0, 2.0, 3.0]]);
+                } else {
+                    let (e, s) = err_text(r);
+                    assert!(
+                        matches!(&e, PlyError::Payload { element: el, at: PayloadPos::Line(l), .. }
+                            if el == element && *l == if element == "vertex" { 10 } else { 11 }),
+                        "{e:?}"
+                    );
+                    assert!(s.contains("line longer than"), "{s}");
+                }
+            }
+        }
+        // A skipped last line without a newline is limited too.
+        let text = format!("{head}1 2 3\n{}", padded(MAX_ASCII_LINE + 1));
+        let (_, s) = err_text(read_stream("long.ply", text.as_bytes(), &NO_FACES));
+        assert!(s.contains("line longer than"), "{s}");
     }
 
     #[test]
@@ -2674,17 +3093,45 @@ mod tests {
         c.positions[1][2] = 1e300;
         check(c, Encoding::BinaryLittleEndian, "does not fit in a float");
         let mut c = base();
-        c.positions[1][0] = f64::NAN;
-        check(c, Encoding::Ascii, "not finite");
-        let mut c = base();
-        c.columns.push(Column {
-            name: "f".into(),
-            data: ColumnData::F64(vec![0.0, f64::INFINITY]),
-        });
-        check(c, Encoding::Ascii, "not finite");
-        let mut c = base();
         c.faces = Some(vec![[0, 1, 2]]);
         check(c, Encoding::Ascii, "out of range");
+    }
+
+    #[test]
+    fn ascii_writes_and_reads_back_non_finite_values() {
+        let (nan, inf) = (f64::NAN, f64::INFINITY);
+        for pt in [ScalarType::F32, ScalarType::F64] {
+            let mut c = PlyCloud::new(vec![[nan, inf, -inf], [-nan, 1.5, -0.0]], pt);
+            c.columns.push(Column {
+                name: "f".into(),
+                data: ColumnData::F32(vec![f32::NAN, f32::NEG_INFINITY]),
+            });
+            c.columns.push(Column {
+                name: "d".into(),
+                data: ColumnData::F64(vec![inf, -nan]),
+            });
+            let bytes = write_to_vec(&c, Encoding::Ascii);
+            let text = String::from_utf8(bytes.clone()).unwrap();
+            assert!(
+                text.ends_with("end_header\nnan inf -inf nan inf\nnan 1.5 -0 -inf nan\n"),
+                "{text}"
+            );
+            let back = read_sized("nf.ply", &bytes, &NO_FACES).unwrap();
+            let p = &back.positions;
+            assert!(p[0][0].is_nan() && p[1][0].is_nan());
+            assert_eq!(p[0][1..], [inf, -inf]);
+            assert_eq!(
+                p[1][1..].iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                [1.5f64.to_bits(), (-0.0f64).to_bits()]
+            );
+            match (&back.columns[0].data, &back.columns[1].data) {
+                (ColumnData::F32(f), ColumnData::F64(d)) => {
+                    assert!(f[0].is_nan() && f[1] == f32::NEG_INFINITY);
+                    assert!(d[0] == inf && d[1].is_nan());
+                }
+                other => panic!("{other:?}"),
+            }
+        }
     }
 
     #[test]
@@ -2777,20 +3224,30 @@ mod tests {
         Encoding::BinaryBigEndian,
     ];
 
-    /// Compares floats by bits so that -0.0 vs 0.0 differences are caught.
-    fn same_columns(a: &[Column], b: &[Column]) -> bool {
-        fn bits32(v: &[f32]) -> Vec<u32> {
-            v.iter().map(|x| x.to_bits()).collect()
-        }
-        fn bits64(v: &[f64]) -> Vec<u64> {
-            v.iter().map(|x| x.to_bits()).collect()
-        }
+    /// Floats compared by bits, so that -0.0 vs 0.0 differences are caught; with
+    /// `any_nan`, any NaN matches any NaN (ASCII keeps neither sign nor payload).
+    fn same_f64(a: f64, b: f64, any_nan: bool) -> bool {
+        a.to_bits() == b.to_bits() || (any_nan && a.is_nan() && b.is_nan())
+    }
+
+    fn same_f32(a: f32, b: f32, any_nan: bool) -> bool {
+        a.to_bits() == b.to_bits() || (any_nan && a.is_nan() && b.is_nan())
+    }
+
+    /// Columns compared with [`same_f32`] and [`same_f64`].
+    fn same_columns(a: &[Column], b: &[Column], any_nan: bool) -> bool {
         a.len() == b.len()
             && a.iter().zip(b).all(|(x, y)| {
                 x.name == y.name
                     && match (&x.data, &y.data) {
-                        (ColumnData::F32(p), ColumnData::F32(q)) => bits32(p) == bits32(q),
-                        (ColumnData::F64(p), ColumnData::F64(q)) => bits64(p) == bits64(q),
+                        (ColumnData::F32(p), ColumnData::F32(q)) => {
+                            p.len() == q.len()
+                                && p.iter().zip(q).all(|(&u, &v)| same_f32(u, v, any_nan))
+                        }
+                        (ColumnData::F64(p), ColumnData::F64(q)) => {
+                            p.len() == q.len()
+                                && p.iter().zip(q).all(|(&u, &v)| same_f64(u, v, any_nan))
+                        }
                         (p, q) => p == q,
                     }
             })
@@ -2806,11 +3263,14 @@ mod tests {
         assert_eq!(back.encoding, enc);
         assert_eq!(back.position_type, cloud.position_type);
         assert_eq!(back.positions.len(), cloud.positions.len());
+        let ascii = enc == Encoding::Ascii;
+        // F32 positions pass through f64 -> f32 -> f64 casts, which need not keep a NaN's
+        // payload.
+        let any_nan_position = ascii || cloud.position_type == ScalarType::F32;
         for (a, b) in back.positions.iter().zip(&cloud.positions) {
             for k in 0..3 {
-                assert_eq!(
-                    a[k].to_bits(),
-                    b[k].to_bits(),
+                assert!(
+                    same_f64(a[k], b[k], any_nan_position),
                     "{enc}: {} vs {}",
                     a[k],
                     b[k]
@@ -2818,14 +3278,18 @@ mod tests {
             }
         }
         assert!(
-            same_columns(&back.columns, &cloud.columns),
+            same_columns(&back.columns, &cloud.columns, ascii),
             "{enc}: {:?} vs {:?}",
             back.columns,
             cloud.columns
         );
         assert_eq!(back.faces, cloud.faces);
         assert!(back.ignored.is_empty(), "{:?}", back.ignored);
-        assert!(same_columns(&streamed.columns, &back.columns));
+        assert!(same_columns(&streamed.columns, &back.columns, false));
+        assert_eq!(
+            format!("{:?}", streamed.positions),
+            format!("{:?}", back.positions)
+        );
     }
 
     #[test]
@@ -2882,26 +3346,38 @@ mod tests {
         }
     }
 
-    fn finite_f64() -> impl Strategy<Value = f64> {
+    /// Any f64, NaN (with any sign and payload) and infinities included.
+    fn any_f64() -> impl Strategy<Value = f64> {
         prop_oneof![
             3 => prop::num::f64::POSITIVE
                 | prop::num::f64::NEGATIVE
                 | prop::num::f64::NORMAL
                 | prop::num::f64::SUBNORMAL
-                | prop::num::f64::ZERO,
-            1 => prop::sample::select(vec![f64::MAX, f64::MIN, f64::MIN_POSITIVE, 5e-324, -0.0, 1e16, 1e-5]),
+                | prop::num::f64::ZERO
+                | prop::num::f64::INFINITE
+                | prop::num::f64::QUIET_NAN,
+            1 => prop::sample::select(vec![
+                f64::MAX, f64::MIN, f64::MIN_POSITIVE, 5e-324, -0.0, 1e16, 1e-5,
+                f64::NAN, -f64::NAN, f64::INFINITY, f64::NEG_INFINITY,
+            ]),
             1 => -1e3..1e3f64,
         ]
     }
 
-    fn finite_f32() -> impl Strategy<Value = f32> {
+    /// Any f32, NaN (with any sign and payload) and infinities included.
+    fn any_f32() -> impl Strategy<Value = f32> {
         prop_oneof![
             3 => prop::num::f32::POSITIVE
                 | prop::num::f32::NEGATIVE
                 | prop::num::f32::NORMAL
                 | prop::num::f32::SUBNORMAL
-                | prop::num::f32::ZERO,
-            1 => prop::sample::select(vec![f32::MAX, f32::MIN, f32::MIN_POSITIVE, 1e-45, -0.0, 1e16]),
+                | prop::num::f32::ZERO
+                | prop::num::f32::INFINITE
+                | prop::num::f32::QUIET_NAN,
+            1 => prop::sample::select(vec![
+                f32::MAX, f32::MIN, f32::MIN_POSITIVE, 1e-45, -0.0, 1e16,
+                f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY,
+            ]),
             1 => -1e3..1e3f32,
         ]
     }
@@ -2926,10 +3402,10 @@ mod tests {
             ScalarType::U32 => prop::collection::vec(any::<u32>(), n)
                 .prop_map(ColumnData::U32)
                 .boxed(),
-            ScalarType::F32 => prop::collection::vec(finite_f32(), n)
+            ScalarType::F32 => prop::collection::vec(any_f32(), n)
                 .prop_map(ColumnData::F32)
                 .boxed(),
-            ScalarType::F64 => prop::collection::vec(finite_f64(), n)
+            ScalarType::F64 => prop::collection::vec(any_f64(), n)
                 .prop_map(ColumnData::F64)
                 .boxed(),
         }
@@ -2943,11 +3419,11 @@ mod tests {
         )
             .prop_flat_map(|(n, f32_pos, types)| {
                 let positions = if f32_pos {
-                    prop::collection::vec(prop::array::uniform3(finite_f32()), n)
+                    prop::collection::vec(prop::array::uniform3(any_f32()), n)
                         .prop_map(|v| v.into_iter().map(|p| p.map(f64::from)).collect::<Vec<_>>())
                         .boxed()
                 } else {
-                    prop::collection::vec(prop::array::uniform3(finite_f64()), n).boxed()
+                    prop::collection::vec(prop::array::uniform3(any_f64()), n).boxed()
                 };
                 let columns: Vec<_> = types
                     .iter()
