@@ -25,7 +25,7 @@ use crate::scanset::Pose;
 pub enum JobError {
     /// A scan file could not be read or parsed.
     #[error(transparent)]
-    Read(PlyError),
+    Read(Box<PlyError>),
     /// A scan has no vertices.
     #[error("{path}: scan '{scan}' has no points")]
     EmptyScan {
@@ -80,7 +80,7 @@ pub enum JobError {
     },
     /// An output could not be written.
     #[error(transparent)]
-    Write(PlyError),
+    Write(Box<PlyError>),
     /// The algorithm refused the input.
     #[error(transparent)]
     Pipeline(#[from] pipeline::PipelineError),
@@ -162,7 +162,7 @@ pub fn load_scans(spec: &JobSpec, notes: &mut Vec<String>) -> Result<Vec<LoadedS
     let opts = ReadOptions { want_faces: false };
     let mut out = Vec::with_capacity(spec.scans.len());
     for s in &spec.scans {
-        let cloud = ply::read_ply(&s.path, &opts).map_err(JobError::Read)?;
+        let cloud = ply::read_ply(&s.path, &opts).map_err(|e| JobError::Read(Box::new(e)))?;
         for note in &cloud.ignored {
             notes.push(format!("{}: {note}", s.path.display()));
         }
@@ -398,7 +398,7 @@ fn write(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<(), JobErr
             source,
         })?;
     }
-    ply::write_ply(path, cloud, encoding).map_err(JobError::Write)
+    ply::write_ply(path, cloud, encoding).map_err(|e| JobError::Write(Box::new(e)))
 }
 
 /// Names the outputs define themselves; input columns of these names are replaced.
