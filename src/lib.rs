@@ -29,10 +29,12 @@
 //! assert!(after < 0.7 * before);
 //! ```
 pub mod beltrami;
+pub mod eval;
 pub mod frame;
 pub mod grid;
 pub mod io;
 pub mod job;
+pub mod mesh;
 pub mod neighborhood;
 pub mod noise;
 pub mod normals;
@@ -41,4 +43,5 @@ pub mod pipeline;
 pub mod quadric;
 pub mod report;
 pub mod scanset;
+pub mod synth;
 pub mod synthetic;

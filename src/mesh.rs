@@ -7,11 +7,14 @@
 //!
 //! [`MeshIndex`] answers closest-point and ray queries through parry3d-f64's BVH over the
 //! triangles, in f64; [`SegmentIndex`] answers exact point-to-segment-set distances (for
-//! "near a sharp edge" selections) through parry's BVH over a polyline.
+//! "near a sharp edge" selections) through parry's BVH over a polyline; [`PointIndex`]
+//! finds the point of a set nearest to a triangle (parry's BVH over the points).
 
 use std::collections::HashMap;
 
+use parry3d_f64::bounding_volume::Aabb;
 use parry3d_f64::math::{Real, Vector};
+use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy};
 use parry3d_f64::query::Ray;
 use parry3d_f64::shape::{CompositeShapeRef, Polyline, TriMesh};
 
@@ -37,7 +40,9 @@ pub enum MeshError {
     #[error("the mesh has no triangles")]
     Empty,
     /// A triangle refers to a vertex that does not exist.
-    #[error("triangle {triangle} refers to vertex {index}, but there are only {vertices} vertices")]
+    #[error(
+        "triangle {triangle} refers to vertex {index}, but there are only {vertices} vertices"
+    )]
     IndexOutOfRange {
         /// Index of the offending triangle.
         triangle: usize,
@@ -103,7 +108,12 @@ fn from_vec(v: Vector) -> [f64; 3] {
 /// The point of triangle `(a, b, c)` closest to `p` (exact up to rounding; Voronoi-region
 /// method of Ericson, *Real-Time Collision Detection*, 5.1.5). Works for degenerate
 /// triangles too (then the closest point of the segment or vertex).
-pub fn closest_point_on_triangle(p: &[f64; 3], a: &[f64; 3], b: &[f64; 3], c: &[f64; 3]) -> [f64; 3] {
+pub fn closest_point_on_triangle(
+    p: &[f64; 3],
+    a: &[f64; 3],
+    b: &[f64; 3],
+    c: &[f64; 3],
+) -> [f64; 3] {
     let ab = sub(b, a);
     let ac = sub(c, a);
     let ap = sub(p, a);
@@ -499,7 +509,12 @@ impl Mesh {
             [1.0, 0.0, 0.0],
         );
         b.quad(
-            [[a - e, -bh, c], [a, -bh, c - e], [a, bh, c - e], [a - e, bh, c]],
+            [
+                [a - e, -bh, c],
+                [a, -bh, c - e],
+                [a, bh, c - e],
+                [a - e, bh, c],
+            ],
             [1.0, 0.0, 1.0],
         );
         b.finish()
@@ -540,7 +555,8 @@ impl Mesh {
     /// bounding box of the vertices (not the centroid), the radius the largest distance of
     /// a vertex from that centre. It contains the whole surface (distance to a point is
     /// convex, so its maximum over a triangle is at a vertex) but is not the smallest
-    /// enclosing sphere. Only vertices used by triangles count when there are triangles.
+    /// enclosing sphere. Every vertex counts, used by a triangle or not (as in
+    /// `normalize_sphere(verts)`).
     pub fn bounding_sphere(&self) -> ([f64; 3], f64) {
         let (lo, hi) = self.bounding_box();
         let centre = [
@@ -569,7 +585,9 @@ impl Mesh {
 
     /// Total surface area.
     pub fn area(&self) -> f64 {
-        (0..self.triangles.len()).map(|t| self.triangle_area(t)).sum()
+        (0..self.triangles.len())
+            .map(|t| self.triangle_area(t))
+            .sum()
     }
 
     /// Signed enclosed volume (divergence theorem); positive for a closed, outward-oriented
@@ -661,7 +679,7 @@ impl Mesh {
             total += self.triangle_area(t);
             cumulative.push(total);
         }
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             return Vec::new();
         }
         let mut out = Vec::with_capacity(n);
@@ -728,7 +746,7 @@ impl MeshIndex {
         {
             return Err(MeshError::NonFinite(i));
         }
-        if !(mesh.area() > 0.0) {
+        if !mesh.area().is_normal() {
             return Err(MeshError::Degenerate);
         }
         let vertices: Vec<Vector> = mesh.vertices.iter().map(to_vec).collect();
@@ -764,7 +782,7 @@ impl MeshIndex {
     /// `None` without a hit or for a zero direction.
     pub fn ray(&self, origin: &[f64; 3], dir: &[f64; 3], max_t: f64) -> Option<(f64, u32)> {
         let len = norm(dir);
-        if !(len > 0.0) || !len.is_finite() {
+        if !len.is_normal() {
             return None;
         }
         let ray = Ray::new(to_vec(origin), to_vec(&dir.map(|x| x / len)));
@@ -836,6 +854,89 @@ impl SegmentIndex {
             Some((_, proj)) => norm(&sub(&from_vec(proj.point), p)),
             None => f64::NAN,
         }
+    }
+}
+
+/// Nearest point of a point set to a triangle, exact, through parry's BVH over the points
+/// (for the face-to-point direction of the point-to-mesh metric).
+///
+/// The traversal is best-first with two lower bounds of a box's distance to the
+/// triangle: the distance between the box and the triangle's bounding box, and the
+/// distance from the box to the triangle's plane; leaves are scored with the exact
+/// point–triangle distance.
+pub struct PointIndex {
+    bvh: Bvh,
+    points: Vec<[f64; 3]>,
+}
+
+impl std::fmt::Debug for PointIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PointIndex")
+            .field("points", &self.points.len())
+            .finish()
+    }
+}
+
+impl PointIndex {
+    /// Indexes the points (they should be finite; a non-finite point is never found).
+    pub fn new(points: &[[f64; 3]]) -> PointIndex {
+        let leaves = points.iter().enumerate().map(|(i, p)| {
+            let v = to_vec(p);
+            (i, Aabb::new(v, v))
+        });
+        PointIndex {
+            bvh: Bvh::from_iter(BvhBuildStrategy::Binned, leaves),
+            points: points.to_vec(),
+        }
+    }
+
+    /// Number of indexed points.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// `true` without points.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The point nearest to triangle `(a, b, c)`: its index and exact distance; `None`
+    /// without points.
+    pub fn nearest_to_triangle(
+        &self,
+        a: &[f64; 3],
+        b: &[f64; 3],
+        c: &[f64; 3],
+    ) -> Option<(u32, f64)> {
+        if self.points.is_empty() {
+            return None;
+        }
+        let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
+        let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
+        let n = cross(&sub(b, a), &sub(c, a));
+        let len = norm(&n);
+        let unit = (len > 0.0 && len.is_finite()).then(|| n.map(|x| x / len));
+        let offset = unit.map_or(0.0, |u| dot(&u, a));
+        let lower_bound = |mins: Vector, maxs: Vector| -> Real {
+            let (mins, maxs) = (from_vec(mins), from_vec(maxs));
+            let mut gap_sq = 0.0;
+            for k in 0..3 {
+                let g = (mins[k] - hi[k]).max(lo[k] - maxs[k]).max(0.0);
+                gap_sq += g * g;
+            }
+            let mut bound = gap_sq.sqrt();
+            if let Some(u) = unit {
+                let centre = [0, 1, 2].map(|k| 0.5 * (mins[k] + maxs[k]));
+                let spread: f64 = (0..3).map(|k| u[k].abs() * 0.5 * (maxs[k] - mins[k])).sum();
+                bound = bound.max((dot(&u, &centre) - offset).abs() - spread);
+            }
+            bound
+        };
+        self.bvh.find_best(
+            Real::MAX,
+            |node, _| lower_bound(node.mins(), node.maxs()),
+            |i, _| Some(point_triangle_distance(&self.points[i as usize], a, b, c)),
+        )
     }
 }
 
@@ -962,7 +1063,10 @@ mod tests {
                 let p = [0.0; 3].map(|_: f64| 3.0 * (rng.uniform() - 0.5));
                 let (q, d, t) = index.closest(&p);
                 let bf = brute_closest(&m, &p);
-                assert!((d - bf).abs() <= 1e-12 * bf.max(1e-3), "{name}: {d} vs {bf}");
+                assert!(
+                    (d - bf).abs() <= 1e-12 * bf.max(1e-3),
+                    "{name}: {d} vs {bf}"
+                );
                 // The point lies on the reported triangle, at the reported distance.
                 let [a, b, c] = m.triangle_corners(t as usize);
                 assert!(point_triangle_distance(&q, &a, &b, &c) < 1e-12);
@@ -1002,9 +1106,15 @@ mod tests {
             assert!(hits > 50, "{name}: only {hits} hits");
         }
         let index = MeshIndex::new(&Mesh::sphere(1.0, 2)).unwrap();
-        assert!(index.ray(&[0.0, 0.0, 5.0], &[0.0, 0.0, 1.0], 100.0).is_none());
-        assert!(index.ray(&[0.0, 0.0, 5.0], &[0.0, 0.0, -1.0], 3.0).is_none());
-        let (t, _) = index.ray(&[0.0, 0.0, 5.0], &[0.0, 0.0, -2.0], 10.0).unwrap();
+        assert!(index
+            .ray(&[0.0, 0.0, 5.0], &[0.0, 0.0, 1.0], 100.0)
+            .is_none());
+        assert!(index
+            .ray(&[0.0, 0.0, 5.0], &[0.0, 0.0, -1.0], 3.0)
+            .is_none());
+        let (t, _) = index
+            .ray(&[0.0, 0.0, 5.0], &[0.0, 0.0, -2.0], 10.0)
+            .unwrap();
         assert!((t - 4.0).abs() < 1e-12);
         // From inside, the far wall (back faces) is hit.
         let (t, _) = index.ray(&[0.0; 3], &[1.0, 0.0, 0.0], 10.0).unwrap();
@@ -1033,7 +1143,10 @@ mod tests {
         assert!(matches!(Mesh::from_ply(&bad), Err(MeshError::NoFaces)));
         bad.faces = Some(vec![[0, 1, 99_999]]);
         let err = Mesh::from_ply(&bad).unwrap_err();
-        assert!(matches!(err, MeshError::IndexOutOfRange { index: 99_999, .. }));
+        assert!(matches!(
+            err,
+            MeshError::IndexOutOfRange { index: 99_999, .. }
+        ));
         assert!(err.to_string().contains("99999"));
         bad.faces = Some(vec![]);
         assert!(matches!(Mesh::from_ply(&bad), Err(MeshError::Empty)));
@@ -1077,6 +1190,33 @@ mod tests {
             assert!((d - bf).abs() <= 1e-12 * bf.max(1e-3), "{d} vs {bf}");
         }
         assert!(SegmentIndex::new(&[]).distance(&[0.0; 3]).is_infinite());
+    }
+
+    #[test]
+    fn nearest_to_triangle_matches_brute_force() {
+        let cad = Mesh::cad_part(2.0);
+        let mut rng = Rng::new(17);
+        let pts: Vec<[f64; 3]> = cad
+            .sample_surface(3000, &mut rng)
+            .into_iter()
+            .filter(|p| p[0] < 0.3)
+            .map(|p| p.map(|x| x + 0.02 * rng.normal()))
+            .collect();
+        let index = PointIndex::new(&pts);
+        assert_eq!(index.len(), pts.len());
+        for t in 0..cad.triangles.len() {
+            let [a, b, c] = cad.triangle_corners(t);
+            let bf = pts
+                .iter()
+                .map(|p| point_triangle_distance(p, &a, &b, &c))
+                .fold(f64::INFINITY, f64::min);
+            let (i, d) = index.nearest_to_triangle(&a, &b, &c).unwrap();
+            assert_eq!(d, bf, "triangle {t}");
+            assert_eq!(point_triangle_distance(&pts[i as usize], &a, &b, &c), d);
+        }
+        assert!(PointIndex::new(&[])
+            .nearest_to_triangle(&[0.0; 3], &[1.0, 0.0, 0.0], &[0.0, 1.0, 0.0])
+            .is_none());
     }
 
     #[test]

@@ -135,3 +135,301 @@ mod tests {
         assert!(acc.pca_normal(&Vector3::z()).is_none());
     }
 }
+
+/// Parameters of the robust estimator (Fleishman, Cohen-Or & Silva 2005, as
+/// sketched in the design): `subsets` random planes through the point, each
+/// through the point and `subset_size − 1` random neighbours, scored by the
+/// median absolute residual of the whole neighbourhood; then the best plane's
+/// inlier set grows in order of residual, refitting, until the next residual
+/// exceeds `threshold · 1.4826 · median residual` (never below σ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobustParams {
+    /// Random candidate planes per point.
+    pub subsets: usize,
+    /// Points per candidate, the point itself included (3 = an exact plane).
+    pub subset_size: usize,
+    /// Inlier threshold in robust standard deviations.
+    pub threshold: f64,
+}
+
+/// Reusable buffers for [`robust_normal`].
+#[derive(Debug, Default, Clone)]
+pub struct RobustScratch {
+    residuals: Vec<f64>,
+    order: Vec<(f64, u32)>,
+    inliers: Vec<u32>,
+    pick: Vec<u32>,
+}
+
+impl RobustScratch {
+    /// Indices (into the last call's `pts`) of the final inlier set, in order of residual.
+    pub fn inliers(&self) -> &[u32] {
+        &self.inliers
+    }
+}
+
+/// Median of `v` (reordered in place); `v` must not be empty.
+fn median_in_place(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+/// Smallest-eigenvalue direction of the second moment of `pts` about the
+/// origin (a plane forced through the point) or about their centroid.
+fn fit_plane(
+    pts: &[Vector3<f64>],
+    idx: &[u32],
+    through_origin: bool,
+) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
+    let mut acc = CovarianceAccumulator::new(Vector3::zeros());
+    for &j in idx {
+        acc.add(&pts[j as usize]);
+    }
+    if through_origin {
+        let n = acc.count as f64;
+        let m = acc.outer / n;
+        let eig = SymmetricEigen::new(m);
+        let k = eig.eigenvalues.imin();
+        let normal: Vector3<f64> = eig.eigenvectors.column(k).into_owned();
+        let len = normal.norm();
+        (len > 0.0 && len.is_finite()).then(|| (normal / len, Vector3::zeros(), 0.0))
+    } else {
+        let c = acc.centroid();
+        acc.pca_normal(&Vector3::z())
+            .map(|e| (e.normal, c, e.planarity))
+    }
+}
+
+/// Robust normal of a neighbourhood given relative to the point (`pts`
+/// contains the point itself at the origin, or not; either works), oriented
+/// towards `reference`. `sigma` is the noise level (a floor for the inlier
+/// threshold). `None` when no candidate plane is defined.
+pub fn robust_normal(
+    pts: &[Vector3<f64>],
+    sigma: f64,
+    params: &RobustParams,
+    rng: &mut crate::synthetic::Rng,
+    reference: &Vector3<f64>,
+    s: &mut RobustScratch,
+) -> Option<NormalEstimate> {
+    let n = pts.len();
+    if n < 3 {
+        return None;
+    }
+    let scale = pts.iter().map(|p| p.norm()).fold(0.0, f64::max);
+    if !(scale > 0.0 && scale.is_finite()) {
+        return None;
+    }
+    // 1. Random candidate planes through the point, scored by the median residual.
+    let m = params.subset_size.clamp(3, n + 1) - 1;
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    for _ in 0..params.subsets {
+        s.pick.clear();
+        let mut tries = 0;
+        while s.pick.len() < m && tries < 8 * m {
+            tries += 1;
+            let j = (rng.next_u64() % n as u64) as u32;
+            if pts[j as usize].norm() > 1e-9 * scale && !s.pick.contains(&j) {
+                s.pick.push(j);
+            }
+        }
+        if s.pick.len() < 2 {
+            continue;
+        }
+        let normal = if s.pick.len() == 2 {
+            let c = pts[s.pick[0] as usize].cross(&pts[s.pick[1] as usize]);
+            let len = c.norm();
+            if len <= 1e-9 * scale * scale {
+                continue;
+            }
+            c / len
+        } else {
+            match fit_plane(pts, &s.pick, true) {
+                Some((nrm, _, _)) => nrm,
+                None => continue,
+            }
+        };
+        s.residuals.clear();
+        s.residuals.extend(pts.iter().map(|p| p.dot(&normal).abs()));
+        let score = median_in_place(&mut s.residuals);
+        if best.is_none_or(|(b, _)| score < b) {
+            best = Some((score, normal));
+        }
+    }
+    let (_, mut normal) = best?;
+    // 2. Forward search: grow the inlier set in order of residual.
+    let start = (m + 1).max(6).min(n);
+    s.order.clear();
+    s.order.extend(
+        pts.iter()
+            .enumerate()
+            .map(|(j, p)| (p.dot(&normal).abs(), j as u32)),
+    );
+    s.order
+        .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    s.inliers.clear();
+    s.inliers.extend(s.order[..start].iter().map(|o| o.1));
+    let mut planarity = 0.0;
+    for _ in 0..12 {
+        let Some((nrm, c, pl)) = fit_plane(pts, &s.inliers, false) else {
+            break;
+        };
+        normal = nrm;
+        planarity = pl;
+        s.residuals.clear();
+        s.residuals.extend(
+            s.inliers
+                .iter()
+                .map(|&j| (pts[j as usize] - c).dot(&normal).abs()),
+        );
+        let med = median_in_place(&mut s.residuals);
+        let limit = (params.threshold * 1.4826 * med).max(sigma);
+        s.order.clear();
+        s.order.extend(
+            pts.iter()
+                .enumerate()
+                .map(|(j, p)| ((p - c).dot(&normal).abs(), j as u32)),
+        );
+        s.order
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let within = s.order.iter().take_while(|o| o.0 <= limit).count().max(3);
+        // Grow by at most half the current set per round, so that one bad
+        // plane cannot swallow the other side of an edge at once.
+        let next = within
+            .min(s.inliers.len() + s.inliers.len().div_ceil(2))
+            .min(n);
+        if next == s.inliers.len() {
+            break;
+        }
+        s.inliers.clear();
+        s.inliers.extend(s.order[..next].iter().map(|o| o.1));
+    }
+    if normal.dot(reference) < 0.0 {
+        normal = -normal;
+    }
+    Some(NormalEstimate { normal, planarity })
+}
+
+/// A per-point generator seed from the job seed, the point and the iteration
+/// (SplitMix64 finaliser), so results do not depend on scheduling.
+pub fn point_seed(job_seed: u64, point: u64, iteration: u64) -> u64 {
+    let mut z = job_seed
+        ^ point.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ iteration.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod robust_tests {
+    use super::*;
+    use crate::neighborhood::ScanIndex;
+    use crate::synthetic::Rng;
+
+    /// A noiseless cube surface sampled on jittered grids; returns points and true normals.
+    fn cube(half: f64, per_side: usize, rng: &mut Rng) -> (Vec<[f64; 3]>, Vec<Vector3<f64>>) {
+        let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+        let h = 2.0 * half / per_side as f64;
+        for axis in 0..3 {
+            for sign in [-1.0, 1.0] {
+                for i in 0..per_side {
+                    for j in 0..per_side {
+                        let a = -half + (i as f64 + 0.25 + 0.5 * rng.uniform()) * h;
+                        let b = -half + (j as f64 + 0.25 + 0.5 * rng.uniform()) * h;
+                        let mut p = [0.0; 3];
+                        p[axis] = sign * half;
+                        p[(axis + 1) % 3] = a;
+                        p[(axis + 2) % 3] = b;
+                        let mut n = Vector3::zeros();
+                        n[axis] = sign;
+                        pts.push(p);
+                        nrm.push(n);
+                    }
+                }
+            }
+        }
+        (pts, nrm)
+    }
+
+    fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+        a.dot(b).abs().min(1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn robust_keeps_edges_that_pca_blends() {
+        let mut rng = Rng::new(2);
+        let (half, per_side) = (1.0, 40);
+        let h = 2.0 * half / per_side as f64;
+        let (pts, truth) = cube(half, per_side, &mut rng);
+        let index = ScanIndex::build(&pts).unwrap();
+        let params = RobustParams {
+            subsets: 16,
+            subset_size: 3,
+            threshold: 2.5,
+        };
+        let mut scratch = RobustScratch::default();
+        let (mut near, mut robust_ok, mut pca_ok) = (0, 0, 0);
+        let mut found = Vec::new();
+        for (i, p) in pts.iter().enumerate() {
+            // Distance to the nearest cube edge: the second-largest |coordinate| gap.
+            let mut gaps: Vec<f64> = p.iter().map(|v| half - v.abs()).collect();
+            gaps.sort_by(f64::total_cmp);
+            if gaps[1] > 2.0 * h {
+                continue;
+            }
+            near += 1;
+            found.clear();
+            index.nearest(p, 24, &mut found);
+            let c = Vector3::from(*p);
+            let rel: Vec<Vector3<f64>> = found
+                .iter()
+                .map(|&(j, _)| Vector3::from(pts[j as usize]) - c)
+                .collect();
+            let mut acc = CovarianceAccumulator::new(c);
+            rel.iter().for_each(|r| acc.add(&(r + c)));
+            let pca = acc.pca_normal(&truth[i]).unwrap().normal;
+            let mut r = Rng::new(point_seed(0, i as u64, 0));
+            let rob = robust_normal(&rel, 1e-9, &params, &mut r, &truth[i], &mut scratch)
+                .unwrap()
+                .normal;
+            robust_ok += usize::from(angle_deg(&rob, &truth[i]) < 5.0);
+            pca_ok += usize::from(angle_deg(&pca, &truth[i]) < 5.0);
+        }
+        let (fr, fp) = (robust_ok as f64 / near as f64, pca_ok as f64 / near as f64);
+        eprintln!(
+            "points within 2 spacings of an edge: {near}; within 5°: robust {fr:.3}, PCA {fp:.3}"
+        );
+        assert!(fr >= 0.9, "robust {fr}");
+        assert!(fp < 0.9, "PCA {fp}");
+    }
+
+    #[test]
+    fn both_are_exact_on_a_plane() {
+        let mut rng = Rng::new(4);
+        let n = Vector3::new(0.3, 0.4, -0.2).normalize();
+        let f = crate::frame::LocalFrame::from_normal(Vector3::zeros(), n);
+        let rel: Vec<Vector3<f64>> = (0..40)
+            .map(|_| (rng.uniform() - 0.5) * f.u + (rng.uniform() - 0.5) * f.v)
+            .collect();
+        let params = RobustParams {
+            subsets: 8,
+            subset_size: 3,
+            threshold: 2.5,
+        };
+        let est = robust_normal(
+            &rel,
+            1e-9,
+            &params,
+            &mut rng,
+            &n,
+            &mut RobustScratch::default(),
+        )
+        .unwrap();
+        assert!((est.normal - n).norm() < 1e-9);
+        let mut acc = CovarianceAccumulator::new(Vector3::zeros());
+        rel.iter().for_each(|r| acc.add(r));
+        assert!((acc.pca_normal(&n).unwrap().normal - n).norm() < 1e-9);
+    }
+}

@@ -121,6 +121,27 @@ pub struct NormalParams {
     pub method: NormalMethod,
     /// Job seed for randomised estimators; each point derives its own from it. Default 0.
     pub seed: u64,
+    /// `robust`: random candidate planes per point. 1 to 1000. Default 16.
+    pub subsets: usize,
+    /// `robust`: points per candidate plane, the point itself included (3 = exact plane). 3 to 32. Default 3.
+    pub subset_size: usize,
+    /// `robust`: inlier threshold in robust standard deviations (1.4826 · median residual),
+    /// never below σ. In [1, 10]. Default 2.5.
+    pub threshold: f64,
+    /// `robust`: resample only the robust plane's inliers onto the grid (edge-aware:
+    /// samples across a crease do not pull the point over it). Default true.
+    pub inliers_only: bool,
+}
+
+impl NormalParams {
+    /// The robust estimator's parameters.
+    pub fn robust(&self) -> crate::normals::RobustParams {
+        crate::normals::RobustParams {
+            subsets: self.subsets,
+            subset_size: self.subset_size,
+            threshold: self.threshold,
+        }
+    }
 }
 
 /// What to do with points whose coordinates are NaN or infinite.
@@ -176,6 +197,10 @@ impl Default for Params {
             normals: NormalParams {
                 method: NormalMethod::Pca,
                 seed: 0,
+                subsets: 16,
+                subset_size: 3,
+                threshold: 2.5,
+                inliers_only: true,
             },
             non_finite: NonFinitePolicy::Fail,
         }
@@ -247,10 +272,23 @@ impl Params {
                 ),
             );
         }
-        if self.normals.method == NormalMethod::Robust {
+        let nm = &self.normals;
+        if nm.subsets == 0 || nm.subsets > 1000 {
             bad(
-                "normals.method",
-                "`pca` (`robust` is not implemented yet)".to_string(),
+                "normals.subsets",
+                format!("from 1 to 1000, got {}", nm.subsets),
+            );
+        }
+        if nm.subset_size < 3 || nm.subset_size > 32 {
+            bad(
+                "normals.subset_size",
+                format!("from 3 to 32, got {}", nm.subset_size),
+            );
+        }
+        if !(nm.threshold.is_finite() && (1.0..=10.0).contains(&nm.threshold)) {
+            bad(
+                "normals.threshold",
+                format!("in [1, 10], got {}", nm.threshold),
             );
         }
         let f = &self.flow;

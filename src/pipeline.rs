@@ -21,9 +21,14 @@ use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::splat::splat_block;
 use crate::neighborhood::{IndexError, NeighborLists, Scales, ScanIndex};
 use crate::noise;
-use crate::normals::{CovarianceAccumulator, UNSTABLE_PLANARITY};
-use crate::params::{ConsensusHeights, Interpolation, NoiseSigma, Params, UpdateMode};
+use crate::normals::{
+    point_seed, robust_normal, CovarianceAccumulator, RobustScratch, UNSTABLE_PLANARITY,
+};
+use crate::params::{
+    ConsensusHeights, Interpolation, NoiseSigma, NormalMethod, Params, UpdateMode,
+};
 use crate::quadric;
+use crate::synthetic::Rng;
 
 /// One scan as the algorithm sees it.
 #[derive(Debug, Clone, Copy)]
@@ -422,6 +427,10 @@ struct Scratch {
     height: Vec<Option<f64>>,
     count: Vec<usize>,
     interpolator: LinearInterpolator,
+    relative: Vec<Vector3<f64>>,
+    robust: RobustScratch,
+    /// Per neighbour of the union (channel order): kept for resampling.
+    keep: Vec<bool>,
 }
 
 impl Scratch {
@@ -436,6 +445,9 @@ impl Scratch {
             height: vec![None; channels],
             count: vec![0; channels],
             interpolator: LinearInterpolator::new(),
+            relative: Vec::new(),
+            robust: RobustScratch::default(),
+            keep: Vec::new(),
         }
     }
 }
@@ -518,6 +530,7 @@ impl Flow {
                                     own as usize,
                                     &prev[t],
                                     &origin[t],
+                                    it,
                                     normal_only,
                                     scratch,
                                 )
@@ -592,6 +605,7 @@ impl Flow {
         own: usize,
         prev_normal: &Vector3<f64>,
         origin: &[f64; 3],
+        iteration: usize,
         normal_only: bool,
         s: &mut Scratch,
     ) -> PointResult {
@@ -606,13 +620,49 @@ impl Flow {
             channels: 0,
         };
         // 1. Frame from the union of all channels' neighbours.
-        let mut acc = CovarianceAccumulator::new(p);
-        for c in 0..channels {
-            for &j in lists.get(t, c) {
-                acc.add(&Vector3::from(cur[j as usize]));
+        let est = match self.params.normals.method {
+            NormalMethod::Pca => {
+                let mut acc = CovarianceAccumulator::new(p);
+                for c in 0..channels {
+                    for &j in lists.get(t, c) {
+                        acc.add(&Vector3::from(cur[j as usize]));
+                    }
+                }
+                acc.pca_normal(prev_normal)
             }
-        }
-        let Some(est) = acc.pca_normal(prev_normal) else {
+            NormalMethod::Robust => {
+                s.relative.clear();
+                for c in 0..channels {
+                    s.relative.extend(
+                        lists
+                            .get(t, c)
+                            .iter()
+                            .map(|&j| Vector3::from(cur[j as usize]) - p),
+                    );
+                }
+                let nrm = &self.params.normals;
+                let mut rng = Rng::new(point_seed(nrm.seed, g as u64, iteration as u64));
+                let est = robust_normal(
+                    &s.relative,
+                    self.sigma,
+                    &nrm.robust(),
+                    &mut rng,
+                    prev_normal,
+                    &mut s.robust,
+                );
+                if nrm.inliers_only {
+                    s.keep.clear();
+                    s.keep.resize(s.relative.len(), false);
+                    for &j in s.robust.inliers() {
+                        s.keep[j as usize] = true;
+                    }
+                }
+                est
+            }
+        };
+        let filter =
+            self.params.normals.method == NormalMethod::Robust && self.params.normals.inliers_only;
+        let Some(est) = est else {
             return held(Status::Degenerate, *prev_normal, 1.0);
         };
         if normal_only {
@@ -627,22 +677,28 @@ impl Flow {
             && flow.consensus_heights == ConsensusHeights::Quadric;
 
         // 2–5. Local coordinates, resampling, participation, centre heights.
+        let mut union_pos = 0;
         for c in 0..channels {
             let list = lists.get(t, c);
-            s.count[c] = list.len();
             s.takes_part[c] = false;
             s.height[c] = None;
-            if list.is_empty() {
-                continue;
-            }
             s.xs.clear();
             s.ys.clear();
             s.hs.clear();
             for &j in list {
+                let kept = !filter || s.keep[union_pos] || j as usize == g;
+                union_pos += 1;
+                if !kept {
+                    continue;
+                }
                 let (x, y, h) = frame.to_local(&Vector3::from(cur[j as usize]));
                 s.xs.push(x);
                 s.ys.push(y);
                 s.hs.push(h);
+            }
+            s.count[c] = s.xs.len();
+            if s.xs.is_empty() {
+                continue;
             }
             let values = &mut s.values[c * len..(c + 1) * len];
             let present = &mut s.present[c * len..(c + 1) * len];

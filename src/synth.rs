@@ -333,7 +333,12 @@ fn look_at(position: Vector3<f64>, target: Vector3<f64>) -> Pose {
     }
 }
 
-fn ring_position(centre: Vector3<f64>, distance: f64, azimuth: f64, elevation: f64) -> Vector3<f64> {
+fn ring_position(
+    centre: Vector3<f64>,
+    distance: f64,
+    azimuth: f64,
+    elevation: f64,
+) -> Vector3<f64> {
     centre
         + distance
             * Vector3::new(
@@ -411,10 +416,7 @@ fn sensor_poses(
                 let n = count / m + usize::from(k < count % m);
                 for i in 0..n {
                     let a = std::f64::consts::TAU * (i as f64 + k as f64 / m as f64) / n as f64;
-                    poses.push(look_at(
-                        ring_position(centre, d, a, e.to_radians()),
-                        centre,
-                    ));
+                    poses.push(look_at(ring_position(centre, d, a, e.to_radians()), centre));
                 }
             }
             Ok((poses, d))
@@ -472,9 +474,7 @@ fn validate(spec: &SynthSpec) -> Result<(), SynthError> {
     }
     if let Some((deg, t)) = spec.misregistration {
         if !(deg.is_finite() && (0.0..=180.0).contains(&deg)) {
-            return bad(format!(
-                "mis-registration angle {deg}° is not in [0, 180]"
-            ));
+            return bad(format!("mis-registration angle {deg}° is not in [0, 180]"));
         }
         if !(t.is_finite() && t >= 0.0) {
             return bad(format!(
@@ -652,11 +652,15 @@ pub fn generate(mesh: Mesh, spec: &SynthSpec) -> Result<SynthSet, SynthError> {
             Some((deg, t)) => perturb(pose, centre, spec.seed, k, deg, t),
             None => (*pose, 0.0, Vector3::zeros()),
         };
-        let steps = [spec.rays.0, spec.rays.1].map(|n| if n > 1 { fov / (n - 1) as f64 } else { fov });
+        let steps =
+            [spec.rays.0, spec.rays.1].map(|n| if n > 1 { fov / (n - 1) as f64 } else { fov });
         let mean_range = if hits.is_empty() {
             0.0
         } else {
-            hits.iter().map(|h| Vector3::from(h.clean).norm()).sum::<f64>() / hits.len() as f64
+            hits.iter()
+                .map(|h| Vector3::from(h.clean).norm())
+                .sum::<f64>()
+                / hits.len() as f64
         };
         scans.push(SynthScan {
             name: format!("scan_{k:0width$}"),
@@ -841,7 +845,7 @@ struct Meta<'a> {
     mesh: MeshMeta<'a>,
     views: ViewsMeta,
     rays: [usize; 2],
-    fov_deg: Option<f64>,
+    fov_deg_given: Option<f64>,
     ray_grid: &'static str,
     sensor_frame: &'static str,
     noise: NoiseMeta,
@@ -905,8 +909,13 @@ impl SynthSet {
         if self.sigma_abs > 0.0 {
             let _ = writeln!(
                 y,
-                "  noise_sigma: {:?}   # the true depth noise σ, world units",
-                self.sigma_abs
+                "  noise_sigma: {:?}   # the true depth noise σ, world units{}",
+                self.sigma_abs,
+                if self.spec.range_exponent.is_some() || self.spec.grazing_exponent.is_some() {
+                    " (at the reference range, normal incidence)"
+                } else {
+                    ""
+                }
             );
         } else {
             y.push_str("  noise_sigma: auto   # the scans are noise-free\n");
@@ -925,11 +934,7 @@ impl SynthSet {
                         .join(", ")
                 })
                 .collect();
-            let _ = writeln!(
-                y,
-                "        matrix: [{}]",
-                rows.join(",\n                 ")
-            );
+            let _ = writeln!(y, "        matrix: [{}]", rows.join(",\n                 "));
         }
         y.push_str(
             "    denoise: all\n    output:\n      merged: out/denoised.ply\n      \
@@ -1021,7 +1026,7 @@ impl SynthSet {
             },
             views,
             rays: [self.spec.rays.0, self.spec.rays.1],
-            fov_deg: self.spec.fov_deg,
+            fov_deg_given: self.spec.fov_deg,
             ray_grid: "column i: azimuth (i/(nx-1) - 1/2) fov; row j: elevation (1/2 - j/(ny-1)) \
                        fov; direction (sin a cos e, sin e, -cos a cos e); points in row-major ray \
                        order, misses dropped",
@@ -1271,13 +1276,17 @@ mod tests {
         let mut largest: f64 = 0.0;
         for s in &set.scans {
             let dr = s.written_pose.rotation * s.true_pose.rotation.transpose();
-            let angle = ((dr.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            let angle = ((dr.trace() - 1.0) / 2.0)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
             assert!(angle <= deg + 1e-9, "{angle}");
             assert!((angle - s.perturbation_deg).abs() < 1e-6);
             assert!(Vector3::from(s.perturbation_translation).norm() <= t);
             largest = largest.max(angle);
             // The centre maps to c + dt; every point moves by at most 2 sin(θ/2)|p − c| + t.
-            let bound = |p: &Vector3<f64>| 2.0 * (deg.to_radians() / 2.0).sin() * (p - c).norm() + t;
+            let bound =
+                |p: &Vector3<f64>| 2.0 * (deg.to_radians() / 2.0).sin() * (p - c).norm() + t;
             for q in &s.clean {
                 let q = Vector3::from(*q);
                 let tw = s.true_pose.apply(&q);
@@ -1318,7 +1327,11 @@ mod tests {
             })
             .collect();
         let rms = (along.iter().map(|e| e * e).sum::<f64>() / along.len() as f64).sqrt();
-        assert!((rms / set.sigma_abs - 1.0).abs() < 0.05, "{rms} vs {}", set.sigma_abs);
+        assert!(
+            (rms / set.sigma_abs - 1.0).abs() < 0.05,
+            "{rms} vs {}",
+            set.sigma_abs
+        );
         // The noise is along the ray only.
         for (p, c) in s.points.iter().zip(&s.clean) {
             let (p, c) = (Vector3::from(*p), Vector3::from(*c));
@@ -1408,7 +1421,10 @@ mod tests {
         assert_eq!(job.targets, vec![0, 1, 2]);
         for (j, s) in job.scans.iter().zip(&set.scans) {
             assert_eq!(j.name, s.name);
-            assert_eq!(j.path, dir.path().join("scans").join(format!("{}.ply", s.name)));
+            assert_eq!(
+                j.path,
+                dir.path().join("scans").join(format!("{}.ply", s.name))
+            );
             assert!(j.path.is_file());
             let a = j.pose.to_row_major();
             let b = s.written_pose.to_row_major();
@@ -1447,16 +1463,26 @@ mod tests {
     fn turntable_sees_each_point_three_to_five_times() {
         let spec = SynthSpec {
             views: Views::turntable(12),
-            rays: (48, 48),
+            rays: (64, 64),
             ..SynthSpec::default()
         };
-        let set = generate(builtin("sphere"), &spec).unwrap();
-        assert_eq!(set.scans.len(), 12);
-        let m = set.mean_views_per_point;
-        assert!((3.0..=5.0).contains(&m), "{m} {:?}", set.views_histogram);
-        assert_eq!(set.views_histogram.iter().sum::<usize>(), set.total_points());
-        assert_eq!(set.views_histogram[0], 0);
+        for name in ["sphere", "torus"] {
+            let set = generate(builtin(name), &spec).unwrap();
+            assert_eq!(set.scans.len(), 12);
+            let m = set.mean_views_per_point;
+            assert!(
+                (3.0..=5.0).contains(&m),
+                "{name}: {m} {:?}",
+                set.views_histogram
+            );
+            assert_eq!(
+                set.views_histogram.iter().sum::<usize>(),
+                set.total_points()
+            );
+            assert_eq!(set.views_histogram[0], 0);
+        }
         // Two rings of six, the second offset by half a step in azimuth.
+        let set = generate(builtin("sphere"), &spec).unwrap();
         let c = Vector3::from(set.bounding_sphere.0);
         let azimuth = |s: &SynthScan| {
             let d = s.true_pose.translation - c;

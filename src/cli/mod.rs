@@ -1,4 +1,8 @@
-//! Argument parsing (clap), progress display and the run/check/denoise commands.
+//! Argument parsing (clap), progress display and the run/check/denoise commands;
+//! `synth` and `eval` live in their own files.
+
+mod eval;
+mod synth;
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -38,6 +42,10 @@ enum Command {
     Check(CheckArgs),
     /// Denoise PLY clouds already in one frame, without a config: each input is one channel.
     Denoise(DenoiseArgs),
+    /// Make a registered scan set with known ground truth (a virtual range scanner).
+    Synth(synth::SynthArgs),
+    /// Measure a denoised cloud against ground truth (a mesh or a cloud).
+    Eval(eval::EvalArgs),
 }
 
 #[derive(Debug, Args)]
@@ -124,6 +132,8 @@ pub fn main() -> i32 {
         Command::Run(a) => run(a),
         Command::Check(a) => check(a),
         Command::Denoise(a) => denoise(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Eval(a) => eval::run(a),
     };
     match result {
         Ok(code) => code,

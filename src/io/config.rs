@@ -459,7 +459,14 @@ const FLOW_KEYS: &[&str] = &[
     "fidelity",
     "tol",
 ];
-const NORMAL_KEYS: &[&str] = &["method", "seed"];
+const NORMAL_KEYS: &[&str] = &[
+    "method",
+    "seed",
+    "subsets",
+    "subset_size",
+    "threshold",
+    "inliers_only",
+];
 
 const TOP_KEYS: &[&str] = &["version", "params", "jobs"];
 const JOB_KEYS: &[&str] = &[
@@ -985,6 +992,42 @@ impl Checker {
                     "normals.seed",
                     Checker::read_u64,
                     |p, v| p.normals.seed = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "subsets",
+                    "normals.subsets",
+                    Checker::read_usize,
+                    |p, v| p.normals.subsets = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "subset_size",
+                    "normals.subset_size",
+                    Checker::read_usize,
+                    |p, v| p.normals.subset_size = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "threshold",
+                    "normals.threshold",
+                    Checker::read_f64,
+                    |p, v| p.normals.threshold = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "inliers_only",
+                    "normals.inliers_only",
+                    Checker::read_bool,
+                    |p, v| p.normals.inliers_only = v,
                 );
             }
         }
