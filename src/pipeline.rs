@@ -250,10 +250,20 @@ pub fn denoise(
     for &c in targets {
         let n = scans[c].points.len();
         positions.push(run.positions[offsets[c]..offsets[c] + n].to_vec());
+        // Final normals face the sensor that saw each point.
+        let sensor = Vector3::from(scans[c].sensor);
         normals.push(
             run.normals[t..t + n]
                 .iter()
-                .map(|v| [v.x, v.y, v.z])
+                .zip(&run.positions[offsets[c]..offsets[c] + n])
+                .map(|(v, p)| {
+                    let v = if v.dot(&(sensor - Vector3::from(*p))) < 0.0 {
+                        -v
+                    } else {
+                        *v
+                    };
+                    [v.x, v.y, v.z]
+                })
                 .collect(),
         );
         unstable.push(

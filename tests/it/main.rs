@@ -1,4 +1,5 @@
 //! One integration-test binary: the CLI on small synthetic and real data.
 mod bunny;
 mod cli;
+mod quality;
 mod support;
