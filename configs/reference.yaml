@@ -21,6 +21,7 @@ params:                           # defaults for every job; a job's own `params`
     consensus_heights: quadric    # other scans' centre heights in consensus: quadric (local fit) | interpolated (grid value)
     fidelity: 0.2                 # weight λ ≥ 0 of the data term −λ(I − I⁰)
     tol: 0.0                      # stop early when max |δ| < tol · σ, ≥ 0; 0 never stops early
+    direction: normal             # normal (Eq. 11) | line_of_sight (along the ray from the scan's sensor)
   normals:
     method: pca                   # pca (smallest covariance eigenvector) | robust (Fleishman et al. 2005)
     seed: 0                       # job seed for robust, 0 to 2^64 − 1

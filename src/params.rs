@@ -85,6 +85,19 @@ pub enum ConsensusHeights {
     Interpolated,
 }
 
+/// The direction a point moves in (Eq. 11 moves along the normal).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MoveDirection {
+    /// Along the frame normal, as in the paper.
+    Normal,
+    /// Along the line of sight from the point's sensor (the pose's translation), by the
+    /// amount that changes its height by δ: range scanners err in depth, so the true
+    /// sample lies on that line. Falls back to the normal at grazing angles
+    /// (|cos| < 0.3 between the line of sight and the normal).
+    LineOfSight,
+}
+
 /// The flow itself (Eqs. 3–7, 11).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FlowParams {
@@ -102,6 +115,8 @@ pub struct FlowParams {
     pub fidelity: f64,
     /// Stop early when `max |δ| < tol · σ`. ≥ 0; 0 never stops early. Default 0.
     pub tol: f64,
+    /// Direction of each point's move. Default `normal`.
+    pub direction: MoveDirection,
 }
 
 /// Normal estimation (paper §III-B, §III-D).
@@ -193,6 +208,7 @@ impl Default for Params {
                 consensus_heights: ConsensusHeights::Quadric,
                 fidelity: 0.2,
                 tol: 0.0,
+                direction: MoveDirection::Normal,
             },
             normals: NormalParams {
                 method: NormalMethod::Pca,

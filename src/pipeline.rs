@@ -25,7 +25,7 @@ use crate::normals::{
     point_seed, robust_normal, CovarianceAccumulator, RobustScratch, UNSTABLE_PLANARITY,
 };
 use crate::params::{
-    ConsensusHeights, Interpolation, NoiseSigma, NormalMethod, Params, UpdateMode,
+    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, Params, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -308,19 +308,38 @@ fn estimate_sigma(
     for (s, index) in scans.iter().zip(indexes) {
         let sample: Vec<usize> =
             noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
-        let mut residuals: Vec<f64> = sample
-            .par_iter()
-            .map_init(noise::ResidualScratch::default, |scratch, &i| {
-                noise::residual(index, s.points, i, k, scratch)
-            })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .flatten()
-            .collect();
-        pooled.extend_from_slice(&residuals);
-        per_scan.push(noise::robust_sigma(&mut residuals, k));
+        // Depth residuals in the scan's ray space (see `noise`).
+        let residuals: Vec<noise::RayResidual> = match noise::RayView::new(s.points, s.sensor) {
+            Ok(view) => sample
+                .par_iter()
+                .map_init(noise::ResidualScratch::default, |scratch, &i| {
+                    view.residual(i, k, scratch)
+                })
+                .collect::<Vec<_>>()
+                .into_iter()
+                .flatten()
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        let mut kept = if residuals.is_empty() {
+            // No usable ray space: residuals along the PCA normal, leverage-corrected.
+            let scale = (1.0 + 6.0 / (k.max(8) - 1) as f64).sqrt().recip();
+            sample
+                .par_iter()
+                .map_init(noise::ResidualScratch::default, |scratch, &i| {
+                    noise::normal_residual(index, s.points, i, k, scratch).map(|r| r * scale)
+                })
+                .collect::<Vec<_>>()
+                .into_iter()
+                .flatten()
+                .collect()
+        } else {
+            noise::kept_residuals(&residuals)
+        };
+        pooled.extend_from_slice(&kept);
+        per_scan.push(noise::sigma_of(&mut kept));
     }
-    let sigma = noise::robust_sigma(&mut pooled, k)
+    let sigma = noise::sigma_of(&mut pooled)
         .filter(|s| *s > 0.0 && s.is_finite())
         .ok_or(PipelineError::SigmaEstimate)?;
     Ok((sigma, per_scan))
@@ -346,6 +365,9 @@ fn compute_scales(
     }
     Scales::from_kth_distances(&sums, &counts, sigma, n.k_min, n.k_max, n.radius_sigmas)
 }
+
+/// Smallest |cos| between line of sight and normal for a line-of-sight move.
+const MIN_SIGHT_COS: f64 = 0.3;
 
 /// Target points per parallel work unit.
 const CHUNK: usize = 2048;
@@ -818,7 +840,23 @@ impl Flow {
         // Fidelity: I_t = Δ_g I − λ (I − I⁰).
         let h0 = (p - Vector3::from(*origin)).dot(&est.normal);
         let delta = delta - flow.dt * flow.fidelity * h0;
-        let q = p + delta * est.normal;
+        let q = match flow.direction {
+            MoveDirection::Normal => p + delta * est.normal,
+            MoveDirection::LineOfSight => {
+                let sight = p - self.sensors[own];
+                let len = sight.norm();
+                let cos = if len > 0.0 {
+                    sight.dot(&est.normal) / len
+                } else {
+                    0.0
+                };
+                if cos.abs() >= MIN_SIGHT_COS {
+                    p + (delta / cos) * (sight / len)
+                } else {
+                    p + delta * est.normal
+                }
+            }
+        };
         if !(delta.is_finite() && q.iter().all(|v| v.is_finite())) {
             return PointResult {
                 channels: taking,
@@ -1028,5 +1066,54 @@ mod tests {
         };
         assert_eq!(bits(&a), bits(&b));
         assert_eq!(a.report.sigma.to_bits(), b.report.sigma.to_bits());
+    }
+}
+
+#[cfg(test)]
+mod direction_tests {
+    use super::*;
+    use crate::params::NoiseSigma;
+
+    #[test]
+    fn line_of_sight_moves_along_the_ray_and_normal_along_the_normal() {
+        let mut pts = Vec::new();
+        for i in 0..30 {
+            for j in 0..30 {
+                pts.push([i as f64 * 0.01 - 0.15, j as f64 * 0.01 - 0.15, 0.0]);
+            }
+        }
+        let sensor = Vector3::new(0.8, 0.3, 1.0);
+        let k = 15 * 30 + 15;
+        let p0 = Vector3::from(pts[k]);
+        let sight = (p0 - sensor).normalize();
+        let noisy = p0 + 0.004 * sight;
+        pts[k] = [noisy.x, noisy.y, noisy.z];
+        for direction in [MoveDirection::Normal, MoveDirection::LineOfSight] {
+            let mut params = Params::default();
+            params.noise_sigma = NoiseSigma::Given(0.004);
+            params.flow.iterations = 5;
+            params.flow.fidelity = 0.0;
+            params.flow.direction = direction;
+            let scans = [ScanInput {
+                name: "plane",
+                points: &pts,
+                sensor: sensor.into(),
+                weight: 1.0,
+            }];
+            let out = denoise(&scans, &[0], &params, &Silent).unwrap();
+            let q = Vector3::from(out.positions[0][k]);
+            assert!(
+                q.z.abs() < 0.5 * noisy.z.abs(),
+                "{direction:?}: z {} -> {}",
+                noisy.z,
+                q.z
+            );
+            let off_ray = (q - sensor).cross(&sight).norm();
+            let sideways = ((q - noisy).x.powi(2) + (q - noisy).y.powi(2)).sqrt();
+            match direction {
+                MoveDirection::LineOfSight => assert!(off_ray < 1e-9, "off the ray by {off_ray}"),
+                MoveDirection::Normal => assert!(sideways < 1e-4, "moved sideways by {sideways}"),
+            }
+        }
     }
 }

@@ -31,7 +31,8 @@ use serde_saphyr::{Location, Spanned};
 
 use crate::io::conf::{self, ConfError};
 use crate::params::{
-    ConsensusHeights, Interpolation, NoiseSigma, NonFinitePolicy, NormalMethod, Params, UpdateMode,
+    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod,
+    Params, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -458,6 +459,7 @@ const FLOW_KEYS: &[&str] = &[
     "consensus_heights",
     "fidelity",
     "tol",
+    "direction",
 ];
 const NORMAL_KEYS: &[&str] = &[
     "method",
@@ -968,6 +970,15 @@ impl Checker {
                     "flow.tol",
                     Checker::read_f64,
                     |p, v| p.flow.tol = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "direction",
+                    "flow.direction",
+                    read_direction,
+                    |p, v| p.flow.direction = v,
                 );
             }
         }
@@ -1834,6 +1845,17 @@ fn read_consensus_heights(cx: &mut Checker, node: &Node, path: &str) -> Option<C
         &[
             ("quadric", ConsensusHeights::Quadric),
             ("interpolated", ConsensusHeights::Interpolated),
+        ],
+    )
+}
+
+fn read_direction(cx: &mut Checker, node: &Node, path: &str) -> Option<MoveDirection> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("normal", MoveDirection::Normal),
+            ("line_of_sight", MoveDirection::LineOfSight),
         ],
     )
 }
