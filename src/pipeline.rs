@@ -313,7 +313,7 @@ fn estimate_sigma(
             Ok(view) => sample
                 .par_iter()
                 .map_init(noise::ResidualScratch::default, |scratch, &i| {
-                    view.residual(i, k, scratch)
+                    view.residual(i, noise::RAY_NEIGHBORS, scratch)
                 })
                 .collect::<Vec<_>>()
                 .into_iter()
