@@ -321,8 +321,9 @@ fn estimate_sigma(
                 .collect(),
             Err(_) => Vec::new(),
         };
-        let mut kept = if residuals.is_empty() {
-            // No usable ray space: residuals along the PCA normal, leverage-corrected.
+        let mut kept = if !noise::single_view(&residuals) {
+            // No usable ray space (a merged cloud, a wrong sensor position): residuals
+            // along the PCA normal, leverage-corrected.
             let scale = (1.0 + 6.0 / (k.max(8) - 1) as f64).sqrt().recip();
             sample
                 .par_iter()
@@ -364,6 +365,49 @@ fn compute_scales(
         counts.push(d.len());
     }
     Scales::from_kth_distances(&sums, &counts, sigma, n.k_min, n.k_max, n.radius_sigmas)
+}
+
+/// Fills the missing nodes of the 3×3 centre stencil with the channel's
+/// least-squares plane `h = a + b x + c y` (design step 5's fill rule), so a
+/// point on the hull of its own samples (a scan border, one side of a crease
+/// after inlier filtering) still takes part. Nothing is filled when the
+/// samples do not define a plane.
+fn fill_centre_from_plane(
+    xs: &[f64],
+    ys: &[f64],
+    hs: &[f64],
+    block: &Block,
+    spacing: f64,
+    values: &mut [f64],
+    present: &mut [bool],
+) {
+    let c = block.c;
+    if (c - 1..=c + 1).all(|a| (c - 1..=c + 1).all(|b| present[block.idx(a, b)])) {
+        return;
+    }
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    let mut r = Vector3::<f64>::zeros();
+    for i in 0..xs.len() {
+        let (x, y) = (xs[i] / spacing, ys[i] / spacing);
+        let phi = Vector3::new(1.0, x, y);
+        m += phi * phi.transpose();
+        r += phi * hs[i];
+    }
+    let Some(chol) = m.cholesky() else { return };
+    let k = chol.solve(&r);
+    if !k.iter().all(|v| v.is_finite()) {
+        return;
+    }
+    for a in c - 1..=c + 1 {
+        for b in c - 1..=c + 1 {
+            let i = block.idx(a, b);
+            if !present[i] {
+                let (x, y) = (a as f64 - c as f64, b as f64 - c as f64);
+                values[i] = k[0] + k[1] * x + k[2] * y;
+                present[i] = true;
+            }
+        }
+    }
 }
 
 /// Smallest |cos| between line of sight and normal for a line-of-sight move.
@@ -764,6 +808,7 @@ impl Flow {
                 // The own channel's centre is the point itself.
                 values[block.centre()] = 0.0;
                 present[block.centre()] = true;
+                fill_centre_from_plane(&s.xs, &s.ys, &s.hs, block, self.spacing, values, present);
             }
             let ch = Channel { values, present };
             s.takes_part[c] = ch.takes_part(block);
