@@ -6,8 +6,8 @@
 version: 1
 
 params:
-  # Estimated per job from residuals to local PCA planes. The bunny scans are
-  # in metres (the model is about 0.15 m tall); give a number to override.
+  # Estimated per job from local fit residuals (docs/sigma.md): about 0.05 mm here. The
+  # bunny scans are in metres (the model is about 0.15 m tall); give a number to override.
   noise_sigma: auto
 
 jobs:

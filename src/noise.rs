@@ -1,41 +1,45 @@
 //! Estimating the noise level σ from the data (`noise_sigma: auto`).
 //!
 //! A range sensor's noise is depth noise *along its rays*, and σ is that depth
-//! noise. The estimate therefore works in the scan's own ray space
-//! ([`RayView`]): every point is a unit direction `u` from the sensor and a
+//! noise. The estimate therefore works in each scan's own ray space
+//! ([`RayView`]): every point is a unit direction `u` from the scan's sensor and a
 //! range `ρ`, and only `ρ` is noisy. For a sample of points of each scan:
 //!
-//! 1. take the point's `k` nearest neighbours *by direction* — noise does not
-//!    move a point's direction, so the neighbourhood is the same at any noise
-//!    level (a 3D k-nearest neighbourhood keeps the neighbours whose noise
-//!    happens to be close to the point's own and shrinks the residuals once σ
-//!    approaches the sample spacing);
-//! 2. fit the neighbours' ranges (the point itself left out) with a guarded
-//!    quadric `ρ(x, y)` over the tangent plane of the point's ray (`x`, `y`
-//!    gnomonic coordinates times `ρ`): curvature does not pass for noise, and
-//!    the tangent coordinates are exact, so the fit has no errors-in-variables
-//!    tilt;
-//! 3. the point's residual `r = ρᵢ − ρ̂(0, 0)` has variance `σ²(1 + ℓ)`, where
-//!    `ℓ = Σ wⱼ²` is the exact leverage of that fit's prediction at the centre
-//!    ([`LocalFit::leverage`]), so `r / √(1 + ℓ)` is the depth noise itself: no
-//!    `cos θ` conversion is needed, unlike for residuals along a normal;
-//! 4. the fit's gradient gives the incidence, `cos θ = 1 / √(1 + |∇ρ|²)`; only
-//!    points seen within 45° of the normal (`cos θ ≥` [`GRAZING_COS`]) are kept,
-//!    because at grazing incidence `ρ` is steep and the quadric's third-order
-//!    error and depth discontinuities (occlusion edges) dominate. Where fewer
-//!    than [`MIN_KEPT_FRACTION`] of the residuals pass, the most frontal ones
-//!    are kept instead. The gate depends only on the neighbours, not on the
-//!    point's own noise, so it does not bias the residuals it keeps.
+//! 1. take the point's [`RAY_NEIGHBORS`] nearest neighbours *by direction*. Noise
+//!    does not move a point's direction, so the neighbourhood is the same at any
+//!    noise level. (A 3D k-nearest neighbourhood keeps the neighbours whose noise
+//!    happens to be close to the point's own, and its PCA plane tilts towards the
+//!    noise, so residuals shrink once σ nears the sample spacing.)
+//! 2. Fit the neighbours' ranges, the point itself left out, with a guarded
+//!    quadric `ρ(x, y)` over the plane ⟂ `u` (gnomonic coordinates times `ρ`), so
+//!    that curvature does not pass for noise; the coordinates are exact, so the fit
+//!    has no errors-in-variables bias. Neighbours farther from the fit than
+//!    [`TRIM_SCALES`] robust scales of its residuals (outliers, the far side of an
+//!    edge) are dropped and the fit repeated.
+//! 3. The point's residual `r = ρᵢ − ρ̂(0, 0)` has variance `σ²(1 + ℓ)`, with
+//!    `ℓ = Σ wⱼ²` the exact leverage of the fit's prediction at the centre
+//!    ([`LocalFit::leverage`]), so `r / √(1 + ℓ)` is distributed as the depth noise
+//!    itself: no `cos θ` conversion as for residuals along a normal.
+//! 4. The fit's gradient gives the incidence, `cos θ = 1 / √(1 + |∇ρ|²)`. Only
+//!    points seen within 45° of the normal are kept ([`GRAZING_COS`]): at grazing
+//!    incidence `ρ` is steep and the quadric's third-order error dominates. Nor are
+//!    neighbourhoods whose ranges form two layers ([`is_layered`], a depth edge).
+//!    Where fewer than [`MIN_KEPT_FRACTION`] of the residuals pass, the most frontal
+//!    ones are kept. Both tests look at the neighbours only, not at the point's own
+//!    range, so they do not bias the residuals they keep.
 //!
-//! σ is `1.4826 · median |r / √(1 + ℓ)|` (the MAD scale of a normal law), per
-//! scan ([`sigma_of`]) and over all scans' kept residuals together for the job.
+//! σ is `1.4826 · median |r / √(1 + ℓ)|` (the MAD scale of a normal law), per scan
+//! ([`sigma_of`] of [`kept_residuals`]) and over all scans' kept residuals together
+//! for the job.
 //!
-//! The previous estimator — residuals along the local PCA normal in a 3D
-//! k-nearest neighbourhood, [`normal_residual`] and [`normal_sigma`] — is kept
-//! for scans without a usable ray space (no residual passes the fit's guard)
-//! and for comparison (`examples/sigma_table.rs`). It measures `σ·|cos θ|`
-//! rather than σ and underestimates the depth noise by 20–50 %; see
-//! `docs/sigma.md`.
+//! This needs the points to be one view from the scan's sensor position. A merged
+//! cloud, or a wrong sensor position (a scan in world coordinates with an identity
+//! pose), mixes surfaces along the same rays; [`single_view`] detects that from the
+//! share of layered neighbourhoods, and such a scan falls back to the previous
+//! estimator, [`normal_residual`] and [`normal_sigma`]: residuals along the local PCA
+//! normal in a 3D neighbourhood. That one needs no sensor but measures `σ·|cos θ|`,
+//! not σ, and underestimates depth noise by 20–50 % (more once σ exceeds the sample
+//! spacing). Measurements: `docs/sigma.md`, `examples/sigma_table.rs`.
 
 use nalgebra::{Matrix6, Vector3, Vector6};
 
@@ -58,16 +62,27 @@ pub const TRIM_SCALES: f64 = 3.0;
 /// Most trimming passes per fit.
 const TRIM_PASSES: usize = 2;
 
+/// Values needed on either side of a gap for [`is_layered`].
+pub const LAYER_MIN_POINTS: usize = 3;
+
+/// Gap over spread above which a neighbourhood is layered ([`is_layered`]).
+pub const LAYER_GAP: f64 = 0.5;
+
+/// Largest fraction of layered neighbourhoods in a single view ([`single_view`]). The
+/// synthetic single views of `docs/sigma.md` have at most 8 %, the Stanford bunny scans
+/// seen from 1 m along −z of their frames up to 9 %, one merged cloud of six views at
+/// least 17 %.
+pub const MAX_LAYERED_FRACTION: f64 = 0.15;
+
 /// MAD consistency factor of a normal law.
 const MAD_TO_SIGMA: f64 = 1.4826;
 
 /// Smallest ratio of the Cholesky factor's diagonal entries (min / max) a fit accepts.
 const MIN_CONDITION: f64 = 1e-4;
 
-/// Neighbours by direction per ray-space residual (the point itself included).
-///
-/// Fewer neighbours mean less shape in the fit (see `docs/sigma.md`); the leverage
-/// correction is exact at any count.
+/// Neighbours by direction per ray-space residual, the point itself included. Fewer
+/// neighbours leave less of the shape in the residuals (see `docs/sigma.md`); the
+/// leverage correction is exact at any count.
 pub const RAY_NEIGHBORS: usize = 16;
 
 /// Neighbours per [`normal_residual`], given `k_min`.
@@ -169,12 +184,8 @@ pub struct RayResidual {
     pub leverage: f64,
     /// `cos θ` between the ray and the fitted surface's normal.
     pub cos: f64,
-    /// Neighbours found (the point itself excluded).
-    pub found: usize,
-    /// Neighbours in the final fit (after trimming).
-    pub used: usize,
-    /// Largest gap between consecutive sorted neighbour ranges over their spread.
-    pub gap: f64,
+    /// Whether the neighbours' ranges form separate layers ([`is_layered`]).
+    pub layered: bool,
 }
 
 impl RayResidual {
@@ -276,17 +287,7 @@ impl RayView {
             hs.push(self.ranges[j] - rho);
             radius = radius.max(x.hypot(y));
         }
-        let found = xs.len();
-        let gap = {
-            let es = &mut scratch.es;
-            es.clear();
-            es.extend(hs.iter().copied());
-            es.push(0.0);
-            es.sort_by(f64::total_cmp);
-            let spread = es[es.len() - 1] - es[0];
-            let g = es.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
-            if spread > 0.0 { g / spread } else { 0.0 }
-        };
+        let layered = is_layered(hs, &mut scratch.es);
         let mut fit = local_fit(xs, ys, hs, radius)?;
         for _ in 0..TRIM_PASSES {
             if !trim(&fit, xs, ys, hs, &mut scratch.es) {
@@ -299,11 +300,37 @@ impl RayView {
             residual: -fit.centre,
             leverage: fit.leverage,
             cos: 1.0 / (1.0 + gx * gx + gy * gy).sqrt(),
-            found,
-            used: xs.len(),
-            gap,
+            layered,
         })
     }
+}
+
+/// Whether `ranges` (a neighbourhood's, in any order) fall into separate layers: the
+/// widest gap between consecutive sorted values, with at least [`LAYER_MIN_POINTS`] values
+/// on either side, exceeds [`LAYER_GAP`] of their spread (between those same inner
+/// values). A range image of one surface varies smoothly and noise fills the gaps; two
+/// surfaces along the same rays — a depth edge, or points the sensor cannot have seen
+/// together — leave an empty band. Scale-free: no σ needed. Uses `scratch`.
+pub fn is_layered(ranges: &[f64], scratch: &mut Vec<f64>) -> bool {
+    let m = LAYER_MIN_POINTS;
+    if ranges.len() < 2 * m {
+        return false;
+    }
+    scratch.clear();
+    scratch.extend_from_slice(ranges);
+    scratch.sort_by(f64::total_cmp);
+    let inner = &scratch[m - 1..scratch.len() - m + 1];
+    let spread = inner[inner.len() - 1] - inner[0];
+    let gap = inner.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    spread > 0.0 && gap > LAYER_GAP * spread
+}
+
+/// Whether the residuals come from one view of the surface from its sensor: at most
+/// [`MAX_LAYERED_FRACTION`] of the neighbourhoods are layered ([`is_layered`]). Not so
+/// for a merged cloud or a wrong sensor position, whose ray space mixes front and back.
+pub fn single_view(residuals: &[RayResidual]) -> bool {
+    let layered = residuals.iter().filter(|r| r.layered).count();
+    !residuals.is_empty() && (layered as f64) <= MAX_LAYERED_FRACTION * residuals.len() as f64
 }
 
 /// Drops the samples farther from `fit` than [`TRIM_SCALES`] robust scales of the
@@ -323,11 +350,11 @@ fn trim(
             .map(|((&x, &y), &h)| (h - fit.height(x, y)).abs()),
     );
     let largest = es.iter().copied().fold(0.0, f64::max);
-    let Some(scale) = sigma_of(&mut es.clone()) else {
+    let Some(scale) = sigma_of(es) else {
         return false;
     };
     let limit = TRIM_SCALES * scale;
-    if !(largest > limit) {
+    if limit.is_nan() || largest <= limit {
         return false;
     }
     let mut keep = 0;
@@ -351,11 +378,14 @@ fn trim(
 /// ones when fewer pass. Deterministic (ties in `cos θ` keep the input order).
 pub fn kept_residuals(residuals: &[RayResidual]) -> Vec<f64> {
     let min_kept = (MIN_KEPT_FRACTION * residuals.len() as f64).ceil() as usize;
-    let passing = residuals.iter().filter(|r| r.cos >= GRAZING_COS).count();
+    let passing = residuals
+        .iter()
+        .filter(|r| r.cos >= GRAZING_COS && !r.layered)
+        .count();
     if passing >= min_kept {
         return residuals
             .iter()
-            .filter(|r| r.cos >= GRAZING_COS)
+            .filter(|r| r.cos >= GRAZING_COS && !r.layered)
             .map(RayResidual::standardized)
             .collect();
     }
@@ -428,15 +458,217 @@ pub fn normal_residual(
     Some(-fitted)
 }
 
+/// `1 / √(1 + 6/(k−1))`: the previous estimator's average leverage correction of a
+/// [`normal_residual`] gathered with `k` neighbours.
+pub fn normal_scale(k: usize) -> f64 {
+    (1.0 + 6.0 / (k.max(8) - 1) as f64).sqrt().recip()
+}
+
 /// The previous estimator's σ from [`normal_residual`]s gathered with `k` neighbours:
 /// `1.4826 · median|r| / √(1 + 6/(k−1))`. Reorders `residuals`. `None` when empty.
 pub fn normal_sigma(residuals: &mut [f64], k: usize) -> Option<f64> {
-    let leverage = 6.0 / (k.max(8) - 1) as f64;
-    sigma_of(residuals).map(|s| s / (1.0 + leverage).sqrt())
+    sigma_of(residuals).map(|s| s * normal_scale(k))
 }
 
 /// Indices of at most `max` points of a scan of `len`, evenly strided (deterministic).
 pub fn sample_indices(len: usize, max: usize) -> impl Iterator<Item = usize> {
     let step = len.div_ceil(max.max(1)).max(1);
     (0..len).step_by(step)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{ring_sensors, scan, Rng, Shape};
+
+    /// The pipeline's estimate over `(points, sensor)` scans: pooled σ and per-scan σ.
+    fn estimate(scans: &[(Vec<[f64; 3]>, [f64; 3])]) -> (f64, Vec<f64>) {
+        let mut pooled = Vec::new();
+        let mut per_scan = Vec::new();
+        for (points, sensor) in scans {
+            let view = RayView::new(points, *sensor).unwrap();
+            let mut scratch = ResidualScratch::default();
+            let residuals: Vec<RayResidual> = (0..points.len())
+                .filter_map(|i| view.residual(i, RAY_NEIGHBORS, &mut scratch))
+                .collect();
+            assert!(single_view(&residuals));
+            let mut kept = kept_residuals(&residuals);
+            pooled.extend_from_slice(&kept);
+            per_scan.push(sigma_of(&mut kept).unwrap());
+        }
+        (sigma_of(&mut pooled).unwrap(), per_scan)
+    }
+
+    /// A tilted plane seen from `sensor` on a 60 × 60 grid of rays, with depth noise
+    /// `sigma` along each ray.
+    fn plane_scan(sensor: [f64; 3], sigma: f64, rng: &mut Rng) -> Vec<[f64; 3]> {
+        let n = Vector3::new(0.3, -0.2, 1.0).normalize();
+        let o = Vector3::from(sensor);
+        let mut out = Vec::new();
+        for i in 0..60 {
+            for j in 0..60 {
+                let (a, b) = (i as f64 / 59.0 - 0.5, j as f64 / 59.0 - 0.5);
+                let d = (Vector3::new(a, b, 0.0) * 0.6 - o.normalize()).normalize();
+                // Plane n·p = 0: o + t d with t = −n·o / n·d.
+                let t = -n.dot(&o) / n.dot(&d);
+                let p = o + (t + sigma * rng.normal()) * d;
+                out.push([p.x, p.y, p.z]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn quadric_is_reproduced_and_leverage_is_the_sum_of_squared_weights() {
+        let q = |x: f64, y: f64| 0.2 + 0.1 * x - 0.3 * y + 0.5 * x * x - 0.2 * x * y + 0.1 * y * y;
+        let (mut xs, mut ys) = (vec![], vec![]);
+        for i in -2..=2 {
+            for j in -2..=2 {
+                xs.push(0.3 * i as f64 + 0.02 * j as f64);
+                ys.push(0.3 * j as f64 - 0.01 * i as f64);
+            }
+        }
+        let hs: Vec<f64> = xs.iter().zip(&ys).map(|(&x, &y)| q(x, y)).collect();
+        let fit = local_fit(&xs, &ys, &hs, 0.6).unwrap();
+        assert!((fit.centre - 0.2).abs() < 1e-12);
+        assert!((fit.gradient.0 - 0.1).abs() < 1e-12 && (fit.gradient.1 + 0.3).abs() < 1e-12);
+        assert!((fit.height(0.4, -0.1) - q(0.4, -0.1)).abs() < 1e-12);
+        // a₀ is linear in the heights: its weights are the responses to unit heights.
+        let sum_sq: f64 = (0..xs.len())
+            .map(|j| {
+                let unit: Vec<f64> = (0..xs.len()).map(|i| f64::from(u8::from(i == j))).collect();
+                local_fit(&xs, &ys, &unit, 0.6).unwrap().centre.powi(2)
+            })
+            .sum();
+        assert!(
+            (fit.leverage - sum_sq).abs() < 1e-12 * sum_sq.max(1.0),
+            "{} {sum_sq}",
+            fit.leverage
+        );
+        // One-sided samples are refused.
+        let right: Vec<usize> = (0..xs.len()).filter(|&i| xs[i] > 0.0).collect();
+        let pick = |v: &[f64]| right.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        assert!(local_fit(&pick(&xs), &pick(&ys), &pick(&hs), 0.6).is_none());
+    }
+
+    #[test]
+    fn depth_sigma_of_a_noisy_plane_and_sphere_is_within_15_percent() {
+        let mut rng = Rng::new(11);
+        // Plane: spacing about 0.03; σ from a third of it to twice it.
+        for sigma in [0.01, 0.06] {
+            let scans: Vec<_> = [[0.4, -0.3, 3.0], [-1.5, 0.5, 2.5]]
+                .into_iter()
+                .map(|s| (plane_scan(s, sigma, &mut rng), s))
+                .collect();
+            let (est, per_scan) = estimate(&scans);
+            assert!((est / sigma - 1.0).abs() < 0.15, "plane σ {sigma}: {est}");
+            for s in per_scan {
+                assert!(
+                    (s / sigma - 1.0).abs() < 0.15,
+                    "plane σ {sigma}, one scan: {s}"
+                );
+            }
+        }
+        // Unit sphere, spacing about 0.03; the previous estimator gave 0.6 σ here.
+        let shape = Shape::Sphere {
+            centre: [0.0; 3],
+            radius: 1.0,
+        };
+        for sigma in [0.005, 0.03] {
+            let scans: Vec<_> = ring_sensors(3, 4.0, 0.3, 60, 0.6)
+                .iter()
+                .map(|s| (scan(&shape, s, sigma, &mut rng).0, s.position))
+                .collect();
+            let (est, per_scan) = estimate(&scans);
+            assert!((est / sigma - 1.0).abs() < 0.15, "sphere σ {sigma}: {est}");
+            for s in per_scan {
+                assert!(
+                    (s / sigma - 1.0).abs() < 0.15,
+                    "sphere σ {sigma}, one scan: {s}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_merged_cloud_is_not_a_single_view() {
+        let shape = Shape::Sphere {
+            centre: [0.0; 3],
+            radius: 1.0,
+        };
+        let mut rng = Rng::new(3);
+        let sensors = ring_sensors(4, 4.0, 0.3, 50, 0.6);
+        let merged: Vec<[f64; 3]> = sensors
+            .iter()
+            .flat_map(|s| scan(&shape, s, 0.01, &mut rng).0)
+            .collect();
+        let view = RayView::new(&merged, sensors[0].position).unwrap();
+        let mut scratch = ResidualScratch::default();
+        let residuals: Vec<RayResidual> = (0..merged.len())
+            .filter_map(|i| view.residual(i, RAY_NEIGHBORS, &mut scratch))
+            .collect();
+        assert!(!single_view(&residuals));
+    }
+
+    #[test]
+    fn layers_need_points_on_both_sides_of_the_gap() {
+        let mut scratch = Vec::new();
+        let ramp: Vec<f64> = (0..15).map(|i| 0.1 * i as f64).collect();
+        assert!(!is_layered(&ramp, &mut scratch));
+        let mut outlier = ramp.clone();
+        outlier[3] = 50.0;
+        assert!(!is_layered(&outlier, &mut scratch));
+        let two: Vec<f64> = (0..15)
+            .map(|i| if i % 3 == 0 { 5.0 } else { 0.01 * i as f64 })
+            .collect();
+        assert!(is_layered(&two, &mut scratch));
+        assert!(!is_layered(&[1.0; 15], &mut scratch));
+    }
+
+    #[test]
+    fn gate_keeps_frontal_non_layered_residuals_or_the_most_frontal_fifth() {
+        let r = |residual, cos, layered| RayResidual {
+            residual,
+            leverage: 0.0,
+            cos,
+            layered,
+        };
+        let all = [
+            r(1.0, 0.9, false),
+            r(2.0, 0.3, false),
+            r(3.0, 0.8, true),
+            r(4.0, 0.75, false),
+        ];
+        assert_eq!(kept_residuals(&all), vec![1.0, 4.0]);
+        let grazing: Vec<RayResidual> = (0..10)
+            .map(|i| r(i as f64, 0.05 * i as f64, false))
+            .collect();
+        assert_eq!(kept_residuals(&grazing), vec![9.0, 8.0]);
+        assert!((r(2.0, 1.0, false).leverage - 0.0).abs() == 0.0);
+        let lev = RayResidual {
+            leverage: 3.0,
+            ..r(2.0, 1.0, false)
+        };
+        assert!((lev.standardized() - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn mad_scale() {
+        assert_eq!(sigma_of(&mut []), None);
+        assert!((sigma_of(&mut [1.0, -3.0, 2.0]).unwrap() - 1.4826 * 2.0).abs() < 1e-12);
+        assert!((sigma_of(&mut [4.0, -1.0, 3.0, 2.0]).unwrap() - 1.4826 * 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_point_at_the_sensor_has_no_residual() {
+        let pts: Vec<[f64; 3]> = (0..100)
+            .map(|i| [(i % 10) as f64 * 0.1, (i / 10) as f64 * 0.1, 1.0])
+            .chain(std::iter::once([0.0; 3]))
+            .collect();
+        let view = RayView::new(&pts, [0.0; 3]).unwrap();
+        let mut scratch = ResidualScratch::default();
+        assert_eq!(view.len(), 101);
+        assert!(view.residual(100, RAY_NEIGHBORS, &mut scratch).is_none());
+        assert!(view.residual(55, RAY_NEIGHBORS, &mut scratch).is_some());
+    }
 }

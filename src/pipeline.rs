@@ -324,7 +324,7 @@ fn estimate_sigma(
         let mut kept = if !noise::single_view(&residuals) {
             // No usable ray space (a merged cloud, a wrong sensor position): residuals
             // along the PCA normal, leverage-corrected.
-            let scale = (1.0 + 6.0 / (k.max(8) - 1) as f64).sqrt().recip();
+            let scale = noise::normal_scale(k);
             sample
                 .par_iter()
                 .map_init(noise::ResidualScratch::default, |scratch, &i| {
