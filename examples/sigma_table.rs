@@ -148,7 +148,8 @@ fn auto_sigma(scans: &[(Vec<[f64; 3]>, [f64; 3])]) -> (f64, f64, f64, f64) {
             name: "scan",
             points,
             sensor: *sensor,
-            weight: 1.0,
+            weight: None,
+            sigma: None,
         })
         .collect();
     let mut params = Params::default();
@@ -303,7 +304,8 @@ fn real() {
             name,
             points,
             sensor: *sensor,
-            weight: 1.0,
+            weight: None,
+            sigma: None,
         })
         .collect();
     let mut params = Params::default();

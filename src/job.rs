@@ -95,8 +95,10 @@ pub struct LoadedScan {
     pub path: PathBuf,
     /// Sensor-to-world pose.
     pub pose: Pose,
-    /// Channel weight.
-    pub weight: f64,
+    /// Channel weight, if given.
+    pub weight: Option<f64>,
+    /// The scan's noise level, if given.
+    pub sigma: Option<f64>,
     /// The file's contents with non-finite points removed (sensor frame).
     pub cloud: PlyCloud,
     /// World-frame positions of `cloud`'s points.
@@ -147,8 +149,10 @@ pub struct ScanReport {
     pub dropped_non_finite: usize,
     /// Row-major sensor-to-world pose.
     pub pose: [f64; 16],
-    /// Channel weight.
+    /// Channel weight `ω_c` used in `consensus` (given, or `(σ / σ_c)²`).
     pub weight: f64,
+    /// σ_c given for this scan in the config.
+    pub sigma_given: Option<f64>,
     /// `k_c` (Eq. 9).
     pub k: usize,
     /// `r_kmin(c)`.
@@ -223,7 +227,8 @@ pub fn load_scans(spec: &JobSpec, notes: &mut Vec<String>) -> Result<Vec<LoadedS
             name: s.name.clone(),
             path: s.path.clone(),
             pose: s.pose,
-            weight: s.weight.unwrap_or(1.0),
+            weight: s.weight,
+            sigma: s.noise_sigma,
             dropped_non_finite: bad.len(),
             vertices_in_file: total,
             cloud,
@@ -317,6 +322,7 @@ pub fn run_job(
                 s.pose.translation.z,
             ],
             weight: s.weight,
+            sigma: s.sigma,
         })
         .collect();
     let outcome = pipeline::denoise(&inputs, &spec.targets, &spec.params, observer)?;
@@ -371,7 +377,8 @@ pub fn run_job(
             points: s.world.len(),
             dropped_non_finite: s.dropped_non_finite,
             pose: s.pose.to_row_major(),
-            weight: s.weight,
+            weight: report.weights[c],
+            sigma_given: s.sigma,
             k: report.scales.k_per_scan[c],
             r_kmin: report.scales.r_kmin_per_scan[c],
             sigma_estimate: report.sigma_per_scan[c],

@@ -19,7 +19,7 @@
 //! let inputs: Vec<ScanInput> = scans
 //!     .iter()
 //!     .zip(&sensors)
-//!     .map(|(p, s)| ScanInput { name: "view", points: p, sensor: s.position, weight: 1.0 })
+//!     .map(|(p, s)| ScanInput { name: "view", points: p, sensor: s.position, weight: None, sigma: None })
 //!     .collect();
 //! let mut params = Params::default();
 //! params.noise_sigma = NoiseSigma::Given(0.01);

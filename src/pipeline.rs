@@ -39,8 +39,10 @@ pub struct ScanInput<'a> {
     pub points: &'a [[f64; 3]],
     /// Sensor position in the world frame (the pose's translation).
     pub sensor: [f64; 3],
-    /// Channel weight `ω_c` in `consensus` (> 0).
-    pub weight: f64,
+    /// Channel weight `ω_c` in `consensus` (> 0); `None`: `1 / σ_c²`.
+    pub weight: Option<f64>,
+    /// This scan's noise level σ_c, if known; otherwise its `auto` estimate, or the job's σ.
+    pub sigma: Option<f64>,
 }
 
 /// Progress hooks. Methods may be called from worker threads.
@@ -134,6 +136,8 @@ pub struct DenoiseReport {
     pub sigma_estimated: bool,
     /// Per-scan σ estimates (only with `auto`).
     pub sigma_per_scan: Vec<Option<f64>>,
+    /// Channel weights `ω_c` used in `consensus`.
+    pub weights: Vec<f64>,
     /// `r_kmin`, `R`, `k_c`.
     pub scales: Scales,
     /// Neighbour-list entries and their memory.
@@ -239,8 +243,9 @@ pub fn denoise(
 
     observer.phase("iterating");
     let clock = Instant::now();
-    let flow = Flow::new(scans, params, &scales, sigma);
+    let flow = Flow::new(scans, params, &scales, sigma, &sigma_per_scan);
     let run = flow.run(all, &target_points, &lists, observer);
+    let flow_weights = flow.weights.clone();
     timings.iterations_s = clock.elapsed().as_secs_f64();
 
     let mut positions = Vec::with_capacity(targets.len());
@@ -282,6 +287,7 @@ pub fn denoise(
         report: DenoiseReport {
             sigma,
             sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
+            weights: flow_weights,
             sigma_per_scan,
             scales,
             neighbor_entries: lists.entries(),
@@ -529,7 +535,13 @@ impl Scratch {
 }
 
 impl Flow {
-    fn new(scans: &[ScanInput<'_>], params: &Params, scales: &Scales, sigma: f64) -> Self {
+    fn new(
+        scans: &[ScanInput<'_>],
+        params: &Params,
+        scales: &Scales,
+        sigma: f64,
+        sigma_per_scan: &[Option<f64>],
+    ) -> Self {
         let radius = scales.radius;
         let spacing = 2.0 * radius / (params.grid.size - 1) as f64;
         let k_min = params.neighbors.k_min as f64;
@@ -540,7 +552,17 @@ impl Flow {
             radius,
             sigma,
             sensors: scans.iter().map(|s| Vector3::from(s.sensor)).collect(),
-            weights: scans.iter().map(|s| s.weight).collect(),
+            weights: scans
+                .iter()
+                .zip(sigma_per_scan)
+                .map(|(s, est)| {
+                    s.weight.unwrap_or_else(|| {
+                        let sc = s.sigma.or(*est).unwrap_or(sigma);
+                        // Relative to the job's σ, so equal noise gives weight 1.
+                        (sigma / sc).powi(2)
+                    })
+                })
+                .collect(),
             bandwidth: scales
                 .r_kmin_per_scan
                 .iter()
@@ -930,7 +952,8 @@ mod tests {
             name: "s",
             points,
             sensor,
-            weight: 1.0,
+            weight: None,
+            sigma: None,
         }];
         denoise(&scans, &[0], params, &Silent).unwrap()
     }
@@ -1143,7 +1166,8 @@ mod direction_tests {
                 name: "plane",
                 points: &pts,
                 sensor: sensor.into(),
-                weight: 1.0,
+                weight: None,
+                sigma: None,
             }];
             let out = denoise(&scans, &[0], &params, &Silent).unwrap();
             let q = Vector3::from(out.positions[0][k]);
@@ -1160,5 +1184,66 @@ mod direction_tests {
                 MoveDirection::Normal => assert!(sideways < 1e-4, "moved sideways by {sideways}"),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod weight_tests {
+    use super::*;
+    use crate::params::NoiseSigma;
+
+    fn grid(z: f64, shift: f64) -> Vec<[f64; 3]> {
+        let mut v = Vec::new();
+        for i in 0..20 {
+            for j in 0..20 {
+                v.push([i as f64 * 0.01 + shift, j as f64 * 0.01 + shift, z]);
+            }
+        }
+        v
+    }
+
+    /// Mean height of scan A after one consensus step towards scan B, 0.002 above it.
+    fn pulled(sigma_b: Option<f64>, weight_b: Option<f64>) -> f64 {
+        let (a, b) = (grid(0.0, 0.0), grid(0.002, 0.004));
+        let mut params = Params::default();
+        params.noise_sigma = NoiseSigma::Given(0.002);
+        params.flow.iterations = 1;
+        params.flow.fidelity = 0.0;
+        let scans = [
+            ScanInput {
+                name: "a",
+                points: &a,
+                sensor: [0.1, 0.1, 1.0],
+                weight: None,
+                sigma: Some(0.002),
+            },
+            ScanInput {
+                name: "b",
+                points: &b,
+                sensor: [0.1, 0.1, 1.0],
+                weight: weight_b,
+                sigma: sigma_b,
+            },
+        ];
+        let out = denoise(&scans, &[0], &params, &Silent).unwrap();
+        let inner: Vec<f64> = out.positions[0]
+            .iter()
+            .filter(|p| (0.05..0.15).contains(&p[0]) && (0.05..0.15).contains(&p[1]))
+            .map(|p| p[2])
+            .collect();
+        inner.iter().sum::<f64>() / inner.len() as f64
+    }
+
+    #[test]
+    fn noisier_scans_weigh_less_unless_weighted_explicitly() {
+        let equal = pulled(None, None);
+        let noisy = pulled(Some(0.02), None);
+        let forced = pulled(Some(0.02), Some(1.0));
+        assert!(equal > 0.0005, "equal noise: {equal}");
+        assert!(noisy < 0.05 * equal, "σ_b = 10 σ_a: {noisy} vs {equal}");
+        assert!(
+            (forced - equal).abs() < 1e-12,
+            "explicit weight: {forced} vs {equal}"
+        );
     }
 }

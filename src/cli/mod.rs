@@ -360,6 +360,7 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
             path: p.clone(),
             pose: Pose::identity(),
             weight: None,
+            noise_sigma: None,
         });
     }
     let spec = JobSpec {

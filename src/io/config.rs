@@ -74,6 +74,8 @@ pub struct ScanSpec {
     pub pose: Pose,
     /// Channel weight (> 0, finite), if given.
     pub weight: Option<f64>,
+    /// This scan's noise level σ_c, world units (> 0), if given.
+    pub noise_sigma: Option<f64>,
 }
 
 /// Where a job writes its results.
@@ -486,6 +488,7 @@ const SCAN_KEYS: &[&str] = &[
     "translation",
     "quaternion",
     "weight",
+    "noise_sigma",
 ];
 const OUTPUT_KEYS: &[&str] = &["merged", "per_scan_dir", "ascii"];
 
@@ -498,6 +501,7 @@ struct ScanDraft {
     path: Option<PathBuf>,
     pose: Option<Pose>,
     weight: Option<f64>,
+    noise_sigma: Option<f64>,
     /// Where to point for problems about this scan's name.
     name_loc: Loc,
     /// Field path for problems about this scan's name.
@@ -1339,6 +1343,7 @@ impl Checker {
                     path: d.path?,
                     pose: d.pose?,
                     weight: d.weight,
+                    noise_sigma: d.noise_sigma,
                 })
             })
             .collect::<Option<Vec<_>>>()?;
@@ -1418,6 +1423,7 @@ impl Checker {
                 path: Some(path),
                 pose: Some(e.pose),
                 weight: None,
+                noise_sigma: None,
                 name_loc: Loc::of(node),
                 name_field: field.to_string(),
                 label,
@@ -1432,6 +1438,7 @@ impl Checker {
             path: None,
             pose: None,
             weight: None,
+            noise_sigma: None,
             name_loc: Loc::of(node),
             name_field: join(path, "name"),
             label: path.rsplit('.').next().unwrap_or(path).to_string(),
@@ -1482,6 +1489,20 @@ impl Checker {
                         Loc::of(n),
                         field,
                         format!("expected a positive finite number, got {w}"),
+                    );
+                }
+            }
+        }
+        if let Some(n) = fields.get("noise_sigma") {
+            let field = join(path, "noise_sigma");
+            if let Some(v) = self.read_f64(n, &field) {
+                if v.is_finite() && v > 0.0 {
+                    draft.noise_sigma = Some(v);
+                } else {
+                    self.push(
+                        Loc::of(n),
+                        field,
+                        format!("expected a positive number of world units, got {v}"),
                     );
                 }
             }
@@ -2497,5 +2518,25 @@ jobs:
         let mut listed: Vec<String> = FIXTURES.iter().map(|(n, _)| n.to_string()).collect();
         listed.sort();
         assert_eq!(on_disk, listed);
+    }
+}
+
+#[cfg(test)]
+mod scan_sigma_tests {
+    use super::*;
+
+    #[test]
+    fn per_scan_noise_sigma_is_read_and_checked() {
+        let path = Path::new("/tmp/per-scan.yaml");
+        let ok = "version: 1\njobs:\n  - name: j\n    scans:\n      - { path: a.ply, noise_sigma: 0.001 }\n      - { path: b.ply }\n    output: { merged: out.ply }\n";
+        let cfg = parse_config(ok, path).unwrap();
+        assert_eq!(cfg.jobs[0].scans[0].noise_sigma, Some(0.001));
+        assert_eq!(cfg.jobs[0].scans[1].noise_sigma, None);
+        let bad = ok.replace("0.001", "-2");
+        let err = parse_config(&bad, path).unwrap_err().to_string();
+        assert!(
+            err.contains("per-scan.yaml:5:") && err.contains("noise_sigma"),
+            "{err}"
+        );
     }
 }
