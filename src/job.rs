@@ -355,7 +355,14 @@ pub fn run_job(
                 [q.x, q.y, q.z]
             })
             .collect();
-        let cloud = with_results(&s.cloud, s.cloud.position_type, positions, &normals, None);
+        let cloud = with_results(
+            &s.cloud,
+            s.cloud.position_type,
+            positions,
+            &normals,
+            &outcome.unstable[k],
+            None,
+        );
         write(&path, &cloud, encoding)?;
         outputs.push(path);
     }
@@ -409,13 +416,14 @@ fn write(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<(), JobErr
 }
 
 /// Names the outputs define themselves; input columns of these names are replaced.
-const RESULT_COLUMNS: [&str; 4] = ["nx", "ny", "nz", "scan_index"];
+const RESULT_COLUMNS: [&str; 5] = ["nx", "ny", "nz", "normal_unstable", "scan_index"];
 
 fn with_results(
     src: &PlyCloud,
     position_type: ScalarType,
     positions: Vec<[f64; 3]>,
     normals: &[[f64; 3]],
+    unstable: &[bool],
     scan_index: Option<Vec<u16>>,
 ) -> PlyCloud {
     let mut columns: Vec<Column> = src
@@ -430,6 +438,10 @@ fn with_results(
             data: ColumnData::F32(normals.iter().map(|n| n[k] as f32).collect()),
         });
     }
+    columns.push(Column {
+        name: "normal_unstable".into(),
+        data: ColumnData::U8(unstable.iter().map(|&u| u8::from(u)).collect()),
+    });
     if let Some(idx) = scan_index {
         columns.push(Column {
             name: "scan_index".into(),
@@ -506,7 +518,15 @@ fn merged_cloud(
         encoding: first.encoding,
         faces: None,
     };
-    with_results(&base, position_type, positions, &normals, Some(scan_index))
+    let unstable: Vec<bool> = outcome.unstable.iter().flatten().copied().collect();
+    with_results(
+        &base,
+        position_type,
+        positions,
+        &normals,
+        &unstable,
+        Some(scan_index),
+    )
 }
 
 /// Keeps the rows `keep` (sorted) of a cloud, all columns alike.
