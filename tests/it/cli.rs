@@ -61,7 +61,15 @@ fn outputs_carry_every_input_property_and_poses_round_trip() {
     assert!(out.status.success(), "{}", stderr(&out));
     let merged = read(&set.dir.path().join("out/denoised.ply"));
     let names: Vec<&str> = merged.columns.iter().map(|c| c.name.as_str()).collect();
-    for n in ["intensity", "red", "nx", "ny", "nz", "normal_unstable", "scan_index"] {
+    for n in [
+        "intensity",
+        "red",
+        "nx",
+        "ny",
+        "nz",
+        "normal_unstable",
+        "scan_index",
+    ] {
         assert!(names.contains(&n), "{n} missing from {names:?}");
     }
     for (i, path) in set.scans.iter().enumerate() {
