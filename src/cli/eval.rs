@@ -3,7 +3,7 @@
 //! Reads both PLY files, runs [`beltrami::eval::evaluate`], prints a table and optionally
 //! writes the report as JSON. The metrics are defined in docs/metrics.md.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 
@@ -92,7 +92,7 @@ pub fn run(args: EvalArgs) -> Result<i32> {
         opts.sharp_angle_deg,
     );
     if let Some(path) = &args.json {
-        write_json(path, &report)?;
+        super::write_json(path, &report, "evaluation report")?;
     }
     Ok(0)
 }
@@ -181,16 +181,4 @@ fn print_table(
             }
         );
     }
-}
-
-fn write_json(path: &Path, report: &EvalReport) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-    }
-    beltrami::io::atomic::write_atomically(path, |w| {
-        serde_json::to_writer_pretty(&mut *w, report).map_err(std::io::Error::other)?;
-        std::io::Write::write_all(w, b"\n")
-    })
-    .with_context(|| format!("{}: cannot write the evaluation report", path.display()))
 }

@@ -224,7 +224,7 @@ fn run_jobs(
         });
     }
     if let Some(path) = &common.report {
-        write_report(path, &report)?;
+        write_json(path, &report, "report")?;
     }
     if !common.quiet {
         eprint!("{}", report.summary());
@@ -232,16 +232,18 @@ fn run_jobs(
     Ok(if report.all_succeeded() { 0 } else { 1 })
 }
 
-fn write_report(path: &Path, report: &RunReport) -> Result<()> {
+/// Writes `value` as pretty JSON through a temporary file renamed into place,
+/// creating the folder if needed; `what` names it in errors.
+pub(crate) fn write_json<T: serde::Serialize>(path: &Path, value: &T, what: &str) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create folder", dir.display()))?;
     }
     beltrami::io::atomic::write_atomically(path, |w| {
-        serde_json::to_writer_pretty(&mut *w, report).map_err(std::io::Error::other)?;
+        serde_json::to_writer_pretty(&mut *w, value).map_err(std::io::Error::other)?;
         std::io::Write::write_all(w, b"\n")
     })
-    .with_context(|| format!("{}: cannot write the report", path.display()))
+    .with_context(|| format!("{}: cannot write the {what}", path.display()))
 }
 
 fn check(a: CheckArgs) -> Result<i32> {
