@@ -944,19 +944,20 @@ struct Header<'a> {
     elapsed_s: f64,
     synthetic_s: f64,
     load_start: String,
+    /// Read when the run starts, so a commit made during a long run does not show.
+    commit: String,
     intro: String,
     point_counts: Vec<(String, String, usize)>,
 }
 
 fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
     let o = h.opts;
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut md = String::new();
     let _ = writeln!(md, "# Results\n");
     let _ = writeln!(md, "- command: `{}`", h.command);
     let _ = writeln!(md, "- date: {}", today());
     let _ = writeln!(md, "- machine: {}", machine());
-    let _ = writeln!(md, "- commit: {}", git_commit(root));
+    let _ = writeln!(md, "- commit: {}", h.commit);
     let _ = write!(
         md,
         "- run time: {:.1} min for {} synthetic rows",
@@ -1376,6 +1377,7 @@ fn main() -> Result<()> {
         .join(" ");
     let start = Instant::now();
     let load_start = load_average();
+    let commit = git_commit(root);
 
     let wanted = |noise: f64, m: Misreg| {
         opts.all_rows || m == Misreg::None || Some(&noise) == opts.noise_pct.first()
@@ -1480,6 +1482,7 @@ fn main() -> Result<()> {
         elapsed_s,
         synthetic_s,
         load_start,
+        commit,
         intro: existing_intro(opts.out.as_deref()).unwrap_or_else(|| DEFAULT_INTRO.to_string()),
         point_counts,
     };
