@@ -55,6 +55,22 @@ impl Block {
     pub fn centre(&self) -> usize {
         self.idx(self.c, self.c)
     }
+
+    /// Whether the centre update reads node `(a, b)`: the plus-neighbours of the
+    /// windows around the five stencil nodes (all but the block's corners).
+    pub fn is_read(&self, a: usize, b: usize) -> bool {
+        let (da, db) = (a.abs_diff(self.c), b.abs_diff(self.c));
+        let w = self.w;
+        (da <= w + 2 && db <= w) || (da <= w + 1 && db <= w + 1) || (da <= w && db <= w + 2)
+    }
+
+    /// [`Self::is_read`] for every node, in storage order.
+    pub fn read_mask(&self) -> Vec<bool> {
+        (0..self.nb)
+            .flat_map(|a| (0..self.nb).map(move |b| (a, b)))
+            .map(|(a, b)| self.is_read(a, b))
+            .collect()
+    }
 }
 
 /// One channel's heights on a [`Block`], with an explicit presence mask
@@ -117,35 +133,70 @@ impl Metric {
     /// terms that exist (both components defined) in the `W × W` window of the
     /// taking-part channels, and `G = I + β_eff² S`. A node with no gradient
     /// term gets the Euclidean metric `G = I`.
-    pub fn at_centre_stencil<'a, I>(channels: I, block: &Block, beta_eff: f64) -> Metric
+    ///
+    /// Each node's gradient products are formed once and summed over the
+    /// channels; the five windows then add up those sums. `scratch` is reused
+    /// between calls (no allocation once grown).
+    pub fn at_centre_stencil<'a, I>(
+        channels: I,
+        block: &Block,
+        beta_eff: f64,
+        scratch: &mut Vec<[f64; 4]>,
+    ) -> Metric
     where
-        I: IntoIterator<Item = Channel<'a>> + Clone,
+        I: IntoIterator<Item = Channel<'a>>,
     {
-        let w = block.w as isize;
-        let c = block.c as isize;
+        let w = block.w;
+        // Gradient nodes: offsets −(w+1)..=w+1 from the centre on both axes.
+        let side = 2 * w + 3;
+        scratch.clear();
+        scratch.resize(side * side, [0.0; 4]);
+        let base = block.c - (w + 1);
+        for ch in channels {
+            for i in 0..side {
+                let a = base + i;
+                // The windows cover |da| ≤ w + 1 with |db| ≤ w, or |da| ≤ w with |db| ≤ w + 1.
+                let (j0, j1) = if i == 0 || i == side - 1 {
+                    (1, side - 1)
+                } else {
+                    (0, side)
+                };
+                for j in j0..j1 {
+                    if let Some((gx, gy)) = ch.gradient(block, a, base + j) {
+                        let s = &mut scratch[i * side + j];
+                        s[0] += gx * gx;
+                        s[1] += gx * gy;
+                        s[2] += gy * gy;
+                        s[3] += 1.0;
+                    }
+                }
+            }
+        }
         let b2 = beta_eff * beta_eff;
         let mut d = [[1.0, 0.0, 1.0]; 5];
         let mut sqrt_g = 1.0;
         let mut terms_at_centre = 0;
         for (k, &(du, dv)) in STENCIL.iter().enumerate() {
-            let (mut sxx, mut sxy, mut syy, mut n) = (0.0, 0.0, 0.0, 0usize);
-            for ch in channels.clone() {
-                for i in -w..=w {
-                    for j in -w..=w {
-                        let a = (c + du + i) as usize;
-                        let b = (c + dv + j) as usize;
-                        if let Some((gx, gy)) = ch.gradient(block, a, b) {
-                            sxx += gx * gx;
-                            sxy += gx * gy;
-                            syy += gy * gy;
-                            n += 1;
-                        }
-                    }
+            let mut sum = [0.0; 4];
+            // Window rows and columns in gradient-node coordinates.
+            let i0 = (1 + du) as usize;
+            let j0 = (1 + dv) as usize;
+            for i in i0..i0 + 2 * w + 1 {
+                for s in &scratch[i * side + j0..i * side + j0 + 2 * w + 1] {
+                    sum[0] += s[0];
+                    sum[1] += s[1];
+                    sum[2] += s[2];
+                    sum[3] += s[3];
                 }
             }
-            let (g11, g12, g22) = if n > 0 {
-                let inv = 1.0 / n as f64;
-                (1.0 + b2 * sxx * inv, b2 * sxy * inv, 1.0 + b2 * syy * inv)
+            let n = sum[3];
+            let (g11, g12, g22) = if n > 0.0 {
+                let inv = 1.0 / n;
+                (
+                    1.0 + b2 * sum[0] * inv,
+                    b2 * sum[1] * inv,
+                    1.0 + b2 * sum[2] * inv,
+                )
             } else {
                 (1.0, 0.0, 1.0)
             };
@@ -155,7 +206,7 @@ impl Metric {
             d[k] = [g22 / sg, -g12 / sg, g11 / sg];
             if k == 0 {
                 sqrt_g = sg;
-                terms_at_centre = n;
+                terms_at_centre = n as usize;
             }
         }
         Metric {
@@ -206,7 +257,7 @@ mod tests {
             values: &v,
             present: &p,
         };
-        let m = Metric::at_centre_stencil([ch], &block, 0.0);
+        let m = Metric::at_centre_stencil([ch], &block, 0.0, &mut Vec::new());
         let c = block.c;
         let lap = v[block.idx(c + 1, c)]
             + v[block.idx(c - 1, c)]
@@ -225,7 +276,7 @@ mod tests {
             present: &p,
         };
         for beta in [0.0, 1.0, 10.0] {
-            let m = Metric::at_centre_stencil([ch], &block, beta);
+            let m = Metric::at_centre_stencil([ch], &block, beta, &mut Vec::new());
             assert!(m.laplace_beltrami(&ch, &block).abs() < 1e-13);
         }
     }
@@ -238,8 +289,8 @@ mod tests {
             values: &v,
             present: &p,
         };
-        let one = Metric::at_centre_stencil([ch], &block, 3.0);
-        let four = Metric::at_centre_stencil([ch, ch, ch, ch], &block, 3.0);
+        let one = Metric::at_centre_stencil([ch], &block, 3.0, &mut Vec::new());
+        let four = Metric::at_centre_stencil([ch, ch, ch, ch], &block, 3.0, &mut Vec::new());
         for k in 0..5 {
             for e in 0..3 {
                 assert!((one.d[k][e] - four.d[k][e]).abs() < 1e-14);
@@ -258,7 +309,7 @@ mod tests {
             values: &v,
             present: &p,
         };
-        let m = Metric::at_centre_stencil([ch], &block, 2.0);
+        let m = Metric::at_centre_stencil([ch], &block, 2.0, &mut Vec::new());
         let (g11, g12, g22) = (1.0 + 4.0 * 0.25, 4.0 * 0.125, 1.0 + 4.0 * 0.0625);
         let g: f64 = g11 * g22 - g12 * g12;
         assert!((m.sqrt_g - g.sqrt()).abs() < 1e-14);
@@ -283,7 +334,7 @@ mod tests {
             present: &p,
         };
         assert!(ch.takes_part(&block));
-        let m = Metric::at_centre_stencil([ch], &block, 2.0);
+        let m = Metric::at_centre_stencil([ch], &block, 2.0, &mut Vec::new());
         // A constant slope: the mean is the same whatever the count.
         let g: f64 = 1.0 + 4.0 * 0.25;
         assert!((m.sqrt_g - g.sqrt()).abs() < 1e-14);
@@ -305,9 +356,92 @@ mod tests {
             values: &v,
             present: &p,
         };
-        let lap0 = Metric::at_centre_stencil([ch], &block, 0.0).laplace_beltrami(&ch, &block);
-        let lap10 = Metric::at_centre_stencil([ch], &block, 10.0).laplace_beltrami(&ch, &block);
+        let lap0 = Metric::at_centre_stencil([ch], &block, 0.0, &mut Vec::new())
+            .laplace_beltrami(&ch, &block);
+        let lap10 = Metric::at_centre_stencil([ch], &block, 10.0, &mut Vec::new())
+            .laplace_beltrami(&ch, &block);
         assert!(lap0.abs() > 1e-3);
         assert!(lap10.abs() < 0.25 * lap0.abs(), "{lap10} vs {lap0}");
+    }
+
+    /// The definition, term by term: 5 stencil nodes × channels × window.
+    fn reference(channels: &[Channel<'_>], block: &Block, beta_eff: f64) -> Metric {
+        let w = block.w as isize;
+        let c = block.c as isize;
+        let b2 = beta_eff * beta_eff;
+        let mut d = [[1.0, 0.0, 1.0]; 5];
+        let (mut sqrt_g, mut terms_at_centre) = (1.0, 0);
+        for (k, &(du, dv)) in STENCIL.iter().enumerate() {
+            let (mut sxx, mut sxy, mut syy, mut n) = (0.0, 0.0, 0.0, 0usize);
+            for ch in channels {
+                for i in -w..=w {
+                    for j in -w..=w {
+                        let (a, b) = ((c + du + i) as usize, (c + dv + j) as usize);
+                        if let Some((gx, gy)) = ch.gradient(block, a, b) {
+                            sxx += gx * gx;
+                            sxy += gx * gy;
+                            syy += gy * gy;
+                            n += 1;
+                        }
+                    }
+                }
+            }
+            let (g11, g12, g22) = if n > 0 {
+                let inv = 1.0 / n as f64;
+                (1.0 + b2 * sxx * inv, b2 * sxy * inv, 1.0 + b2 * syy * inv)
+            } else {
+                (1.0, 0.0, 1.0)
+            };
+            let sg = (g11 * g22 - g12 * g12).sqrt();
+            d[k] = [g22 / sg, -g12 / sg, g11 / sg];
+            if k == 0 {
+                sqrt_g = sg;
+                terms_at_centre = n;
+            }
+        }
+        Metric {
+            d,
+            sqrt_g,
+            terms_at_centre,
+        }
+    }
+
+    #[test]
+    fn box_sums_match_the_definition() {
+        let mut rng = crate::synthetic::Rng::new(9);
+        let mut scratch = Vec::new();
+        for w in [0, 1, 3, 5] {
+            let block = Block::new(w);
+            for _ in 0..50 {
+                let grids: Vec<(Vec<f64>, Vec<bool>)> = (0..1 + (rng.next_u64() % 5) as usize)
+                    .map(|_| {
+                        let v = (0..block.len()).map(|_| 0.1 * rng.normal()).collect();
+                        let p = (0..block.len()).map(|_| rng.uniform() < 0.85).collect();
+                        (v, p)
+                    })
+                    .collect();
+                let chans: Vec<Channel> = grids
+                    .iter()
+                    .map(|(v, p)| Channel {
+                        values: v,
+                        present: p,
+                    })
+                    .collect();
+                let beta = 4.0 * rng.uniform();
+                let fast =
+                    Metric::at_centre_stencil(chans.iter().copied(), &block, beta, &mut scratch);
+                let slow = reference(&chans, &block, beta);
+                assert_eq!(fast.terms_at_centre, slow.terms_at_centre);
+                assert!((fast.sqrt_g - slow.sqrt_g).abs() < 1e-13 * slow.sqrt_g);
+                for k in 0..5 {
+                    for e in 0..3 {
+                        assert!(
+                            (fast.d[k][e] - slow.d[k][e]).abs() < 1e-13,
+                            "w {w} k {k} e {e}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }

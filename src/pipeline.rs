@@ -167,13 +167,24 @@ pub struct Outcome {
     pub report: DenoiseReport,
 }
 
-/// Denoises the `targets` (indices into `scans`) with every scan as a channel.
-pub fn denoise(
+/// Everything fixed for a job before the iterations: trees, σ, scales, lists.
+struct Setup {
+    sigma: f64,
+    sigma_per_scan: Vec<Option<f64>>,
+    scales: Scales,
+    offsets: Vec<usize>,
+    target_points: Vec<(u32, u16)>,
+    all: Vec<[f64; 3]>,
+    lists: NeighborLists,
+    timings: PhaseTimings,
+}
+
+fn setup(
     scans: &[ScanInput<'_>],
     targets: &[usize],
     params: &Params,
     observer: &dyn Observer,
-) -> Result<Outcome, PipelineError> {
+) -> Result<Setup, PipelineError> {
     if targets.is_empty() || targets.iter().any(|&t| t >= scans.len()) {
         return Err(PipelineError::NoTargets);
     }
@@ -239,7 +250,37 @@ pub fn denoise(
         .flat_map(|s| s.points.iter().copied())
         .collect();
     let lists = build_lists(&all, &indexes, &offsets, &target_points, &scales);
+    drop(indexes);
     timings.neighbors_s = clock.elapsed().as_secs_f64();
+    Ok(Setup {
+        sigma,
+        sigma_per_scan,
+        scales,
+        offsets,
+        target_points,
+        all,
+        lists,
+        timings,
+    })
+}
+
+/// Denoises the `targets` (indices into `scans`) with every scan as a channel.
+pub fn denoise(
+    scans: &[ScanInput<'_>],
+    targets: &[usize],
+    params: &Params,
+    observer: &dyn Observer,
+) -> Result<Outcome, PipelineError> {
+    let Setup {
+        sigma,
+        sigma_per_scan,
+        scales,
+        offsets,
+        target_points,
+        all,
+        lists,
+        mut timings,
+    } = setup(scans, targets, params, observer)?;
 
     observer.phase("iterating");
     let clock = Instant::now();
@@ -419,6 +460,10 @@ fn fill_centre_from_plane(
 /// Smallest |cos| between line of sight and normal for a line-of-sight move.
 const MIN_SIGHT_COS: f64 = 0.3;
 
+/// Margin, in sample spacings of the channel, of the samples triangulated
+/// around the node block before the exactness check (`interpolate_nodes`).
+const LOCAL_MARGIN: f64 = 2.5;
+
 /// Target points per parallel work unit.
 const CHUNK: usize = 2048;
 
@@ -461,6 +506,8 @@ fn build_lists(
 struct Flow {
     params: Params,
     block: Block,
+    /// [`Block::read_mask`]: the only nodes resampled.
+    read: Vec<bool>,
     /// Node spacing `s = 2R / (M − 1)`, world units.
     spacing: f64,
     radius: f64,
@@ -513,6 +560,9 @@ struct Scratch {
     robust: RobustScratch,
     /// Per neighbour of the union (channel order): kept for resampling.
     keep: Vec<bool>,
+    metric: Vec<[f64; 4]>,
+    interpolations: u64,
+    fallbacks: u64,
 }
 
 impl Scratch {
@@ -530,6 +580,9 @@ impl Scratch {
             relative: Vec::new(),
             robust: RobustScratch::default(),
             keep: Vec::new(),
+            metric: Vec::new(),
+            interpolations: 0,
+            fallbacks: 0,
         }
     }
 }
@@ -548,6 +601,7 @@ impl Flow {
         Flow {
             params: *params,
             block: Block::new(params.grid.half_window()),
+            read: Block::new(params.grid.half_window()).read_mask(),
             spacing,
             radius,
             sigma,
@@ -801,15 +855,21 @@ impl Flow {
             let values = &mut s.values[c * len..(c + 1) * len];
             let present = &mut s.present[c * len..(c + 1) * len];
             match self.params.grid.interpolation {
-                Interpolation::Linear => s.interpolator.interpolate_block(
-                    &s.xs,
-                    &s.ys,
-                    &s.hs,
-                    self.spacing,
-                    nb,
-                    values,
-                    present,
-                ),
+                Interpolation::Linear => {
+                    let single = s.interpolator.interpolate_nodes(
+                        &s.xs,
+                        &s.ys,
+                        &s.hs,
+                        self.spacing,
+                        nb,
+                        &self.read,
+                        LOCAL_MARGIN * self.bandwidth[c],
+                        values,
+                        present,
+                    );
+                    s.fallbacks += !single as u64;
+                    s.interpolations += 1;
+                }
                 Interpolation::Splat => {
                     let bw = self.bandwidth[c];
                     splat_block(
@@ -852,7 +912,8 @@ impl Flow {
             values: &s.values[c * len..(c + 1) * len],
             present: &s.present[c * len..(c + 1) * len],
         });
-        let metric = Metric::at_centre_stencil(views, block, flow.beta / self.spacing);
+        let metric =
+            Metric::at_centre_stencil(views, block, flow.beta / self.spacing, &mut s.metric);
         let own_view = Channel {
             values: &s.values[own * len..(own + 1) * len],
             present: &s.present[own * len..(own + 1) * len],
@@ -938,6 +999,88 @@ impl Flow {
             status: Status::Moved,
             channels: taking,
         }
+    }
+}
+
+/// One point's update in isolation, at the input positions (the first
+/// iteration's work for that point): for benchmarks of the per-point kernel
+/// (frame, resampling of every channel, metric, step) without the driver.
+pub struct KernelBench {
+    flow: Flow,
+    lists: NeighborLists,
+    positions: Vec<[f64; 3]>,
+    target_points: Vec<(u32, u16)>,
+    normals: Vec<Vector3<f64>>,
+    scratch: Scratch,
+}
+
+impl KernelBench {
+    /// Does the once-per-job work of [`denoise`] (trees, σ, scales, lists).
+    pub fn new(
+        scans: &[ScanInput<'_>],
+        targets: &[usize],
+        params: &Params,
+    ) -> Result<Self, PipelineError> {
+        let st = setup(scans, targets, params, &Silent)?;
+        let flow = Flow::new(scans, params, &st.scales, st.sigma, &st.sigma_per_scan);
+        let normals = st
+            .target_points
+            .iter()
+            .map(|&(g, c)| {
+                let d = flow.sensors[c as usize] - Vector3::from(st.all[g as usize]);
+                d.try_normalize(0.0).unwrap_or_else(Vector3::z)
+            })
+            .collect();
+        let scratch = Scratch::new(scans.len(), &flow.block);
+        Ok(KernelBench {
+            flow,
+            lists: st.lists,
+            positions: st.all,
+            target_points: st.target_points,
+            normals,
+            scratch,
+        })
+    }
+
+    /// Number of target points.
+    pub fn len(&self) -> usize {
+        self.target_points.len()
+    }
+
+    /// Whether there are no target points (never, for a successful `new`).
+    pub fn is_empty(&self) -> bool {
+        self.target_points.is_empty()
+    }
+
+    /// Mean number of neighbour-list entries per target point.
+    pub fn mean_neighbors(&self) -> f64 {
+        self.lists.entries() as f64 / self.len().max(1) as f64
+    }
+
+    /// Channel resamplings so far and how many of them had to triangulate all samples.
+    pub fn resamplings(&self) -> (u64, u64) {
+        (self.scratch.interpolations, self.scratch.fallbacks)
+    }
+
+    /// Target point `t`'s updated position (not stored).
+    pub fn update(&mut self, t: usize) -> [f64; 3] {
+        let (g, own) = self.target_points[t];
+        let g = g as usize;
+        let origin = self.positions[g];
+        self.flow
+            .update_point(
+                &self.positions,
+                &self.lists,
+                t,
+                g,
+                own as usize,
+                &self.normals[t],
+                &origin,
+                0,
+                false,
+                &mut self.scratch,
+            )
+            .position
     }
 }
 
