@@ -140,7 +140,6 @@ fn triangulate_only(bencher: Bencher, n: usize) {
                     0.1,
                     block.nb,
                     &none,
-                    10.0,
                     &mut values,
                     &mut present,
                 );

@@ -460,10 +460,6 @@ fn fill_centre_from_plane(
 /// Smallest |cos| between line of sight and normal for a line-of-sight move.
 const MIN_SIGHT_COS: f64 = 0.3;
 
-/// Margin, in sample spacings of the channel, of the samples triangulated
-/// around the node block before the exactness check (`interpolate_nodes`).
-const LOCAL_MARGIN: f64 = 2.5;
-
 /// Target points per parallel work unit.
 const CHUNK: usize = 2048;
 
@@ -561,8 +557,6 @@ struct Scratch {
     /// Per neighbour of the union (channel order): kept for resampling.
     keep: Vec<bool>,
     metric: Vec<[f64; 4]>,
-    interpolations: u64,
-    fallbacks: u64,
 }
 
 impl Scratch {
@@ -581,8 +575,6 @@ impl Scratch {
             robust: RobustScratch::default(),
             keep: Vec::new(),
             metric: Vec::new(),
-            interpolations: 0,
-            fallbacks: 0,
         }
     }
 }
@@ -855,21 +847,16 @@ impl Flow {
             let values = &mut s.values[c * len..(c + 1) * len];
             let present = &mut s.present[c * len..(c + 1) * len];
             match self.params.grid.interpolation {
-                Interpolation::Linear => {
-                    let single = s.interpolator.interpolate_nodes(
-                        &s.xs,
-                        &s.ys,
-                        &s.hs,
-                        self.spacing,
-                        nb,
-                        &self.read,
-                        LOCAL_MARGIN * self.bandwidth[c],
-                        values,
-                        present,
-                    );
-                    s.fallbacks += !single as u64;
-                    s.interpolations += 1;
-                }
+                Interpolation::Linear => s.interpolator.interpolate_nodes(
+                    &s.xs,
+                    &s.ys,
+                    &s.hs,
+                    self.spacing,
+                    nb,
+                    &self.read,
+                    values,
+                    present,
+                ),
                 Interpolation::Splat => {
                     let bw = self.bandwidth[c];
                     splat_block(
@@ -1055,11 +1042,6 @@ impl KernelBench {
     /// Mean number of neighbour-list entries per target point.
     pub fn mean_neighbors(&self) -> f64 {
         self.lists.entries() as f64 / self.len().max(1) as f64
-    }
-
-    /// Channel resamplings so far and how many of them had to triangulate all samples.
-    pub fn resamplings(&self) -> (u64, u64) {
-        (self.scratch.interpolations, self.scratch.fallbacks)
     }
 
     /// Target point `t`'s updated position (not stored).

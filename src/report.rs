@@ -44,6 +44,9 @@ pub struct RunReport {
     pub threads: usize,
     /// Jobs in run order.
     pub jobs: Vec<JobEntry>,
+    /// Peak resident memory of the process so far, bytes, as the OS reports it
+    /// (Linux `VmHWM`; absent elsewhere).
+    pub peak_rss_bytes: Option<u64>,
 }
 
 impl RunReport {

@@ -194,6 +194,7 @@ fn run_jobs(
         config,
         threads,
         jobs: Vec::new(),
+        peak_rss_bytes: None,
     };
     let show = !common.quiet && std::io::stderr().is_terminal();
     for spec in jobs {
@@ -223,6 +224,7 @@ fn run_jobs(
             }
         });
     }
+    report.peak_rss_bytes = peak_rss_bytes();
     if let Some(path) = &common.report {
         write_json(path, &report, "report")?;
     }
@@ -230,6 +232,14 @@ fn run_jobs(
         eprint!("{}", report.summary());
     }
     Ok(if report.all_succeeded() { 0 } else { 1 })
+}
+
+/// The process's peak resident set size from `/proc/self/status` (`VmHWM`), bytes.
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// Writes `value` as pretty JSON through a temporary file renamed into place,

@@ -108,16 +108,6 @@ pub struct LinearInterpolator {
     last: u32,
     epoch: u32,
     real_triangles: usize,
-    /// Whether the last `load` left out finite samples beyond its bound.
-    excluded: bool,
-    /// Triangle each present node was evaluated in (for the locality check).
-    node_tri: Vec<u32>,
-    /// Per-triangle stamp of the locality check.
-    checked: Vec<u32>,
-    check_epoch: u32,
-    /// Scratch of the full hull: sorted samples and the hull.
-    sorted: Vec<Coord<f64>>,
-    hull: Vec<Coord<f64>>,
 }
 
 /// Shewchuk's error-bound constants (`ε = 2^-53`) for the first, floating-point stage.
@@ -244,7 +234,7 @@ impl LinearInterpolator {
         values.fill(0.0);
         present.fill(false);
 
-        let scale = self.load(xs, ys, hs, f64::INFINITY);
+        let scale = self.load(xs, ys, hs);
         self.triangulate();
         if self.real_triangles == 0 || nb == 0 || !spacing.is_finite() {
             return;
@@ -252,20 +242,10 @@ impl LinearInterpolator {
         self.rasterise(spacing, scale, nb, None, values, present);
     }
 
-    /// [`Self::interpolate_block`] restricted to the nodes with `wanted[a * nb + b]`
-    /// (the others are left missing), triangulating only the samples within `margin`
-    /// of the block when that provably gives the same triangles at the wanted nodes.
-    ///
-    /// Samples with `|x|, |y| ≤ (nb − 1)/2 · s + margin` (the box `B`) are triangulated
-    /// first. A Delaunay triangle of that subset whose circumdisk lies inside `B` has
-    /// no sample of the full set strictly inside its circumdisk (every sample there is
-    /// in the subset), so it is also a Delaunay triangle of the full set. When every
-    /// wanted node inside the subset's hull lies in such a triangle and every wanted node
-    /// outside the subset's hull is also outside the full set's hull, the result equals the full triangulation's (up to
-    /// rounding in the barycentric sum, and the choice among cocircular ties);
-    /// otherwise all samples are triangulated. `margin` only trades speed: about two
-    /// sample spacings keeps the fallback rare. Returns false when it fell back (one
-    /// triangulation too many).
+    /// [`Self::interpolate_block`] restricted to the nodes with `wanted[a * nb + b]`; the
+    /// others are left missing. (Triangulating only the samples near the block, with an
+    /// exactness check and a fallback, was measured: 2 % more instructions on a dense
+    /// 4-scan job, because the check fails too often; see docs/performance.md.)
     ///
     /// # Panics
     /// As [`Self::interpolate_block`], and if `wanted` is not `nb * nb` long.
@@ -278,10 +258,9 @@ impl LinearInterpolator {
         spacing: f64,
         nb: usize,
         wanted: &[bool],
-        margin: f64,
         values: &mut [f64],
         present: &mut [bool],
-    ) -> bool {
+    ) {
         assert!(
             xs.len() == ys.len() && xs.len() == hs.len(),
             "xs, ys, hs must have the same length"
@@ -293,156 +272,24 @@ impl LinearInterpolator {
         );
         values.fill(0.0);
         present.fill(false);
-        if nb == 0 || !spacing.is_finite() {
-            return true;
-        }
-        let bound = (nb as f64 - 1.0) * 0.5 * spacing + margin.max(0.0);
-        let scale = self.load(xs, ys, hs, bound);
-        if self.excluded {
-            self.triangulate();
-            if self.real_triangles > 0 {
-                self.rasterise(spacing, scale, nb, Some(wanted), values, present);
-                let c = (nb as f64 - 1.0) * 0.5;
-                let at = |a: usize| (a as f64 - c) * spacing * scale;
-                let node = |k: usize| Coord {
-                    x: at(k / nb),
-                    y: at(k % nb),
-                };
-                if self.subset_suffices(bound * scale, wanted, present, (xs, ys, hs), node, scale) {
-                    return true;
-                }
-                values.fill(0.0);
-                present.fill(false);
-            }
-            // The subset's hull may miss wanted nodes that the full set covers.
-        }
-        let fallback = self.excluded;
-        let scale = if fallback {
-            self.load(xs, ys, hs, f64::INFINITY)
-        } else {
-            scale
-        };
+        let scale = self.load(xs, ys, hs);
         self.triangulate();
-        if self.real_triangles > 0 {
-            self.rasterise(spacing, scale, nb, Some(wanted), values, present);
-        }
-        !fallback
-    }
-
-    /// Convex hull (counter-clockwise, exact orientation, collinear points dropped) of
-    /// all finite samples, scaled like `pts`, into `hull` (Andrew's monotone chain).
-    fn full_hull(&mut self, (xs, ys, hs): (&[f64], &[f64], &[f64]), scale: f64) {
-        self.sorted.clear();
-        for ((&x, &y), &h) in xs.iter().zip(ys).zip(hs) {
-            if x.is_finite() && y.is_finite() && h.is_finite() {
-                self.sorted.push(Coord {
-                    x: x * scale,
-                    y: y * scale,
-                });
-            }
-        }
-        self.sorted
-            .sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-        self.sorted.dedup();
-        let hull = &mut self.hull;
-        hull.clear();
-        let pts = &self.sorted;
-        if pts.len() < 3 {
+        if self.real_triangles == 0 || nb == 0 || !spacing.is_finite() {
             return;
         }
-        for &p in pts.iter() {
-            while hull.len() >= 2 && orient(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
-                hull.pop();
-            }
-            hull.push(p);
-        }
-        let lower = hull.len() + 1;
-        for &p in pts.iter().rev().skip(1) {
-            while hull.len() >= lower
-                && orient(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
-            {
-                hull.pop();
-            }
-            hull.push(p);
-        }
-        hull.pop();
+        self.rasterise(spacing, scale, nb, Some(wanted), values, present);
     }
 
-    /// The locality check of [`Self::interpolate_nodes`]: every wanted node present, and
-    /// every triangle used has its circumdisk inside `|x|, |y| < bound` (scaled units),
-    /// with a relative safety margin far above the rounding of the circumcentre.
-    fn subset_suffices(
-        &mut self,
-        bound: f64,
-        wanted: &[bool],
-        present: &[bool],
-        all: (&[f64], &[f64], &[f64]),
-        node: impl Fn(usize) -> Coord<f64>,
-        scale: f64,
-    ) -> bool {
-        if wanted.iter().zip(present).any(|(&w, &p)| w && !p) {
-            // Such a node is missing in the full triangulation too iff it lies strictly
-            // outside the hull of all samples.
-            self.full_hull(all, scale);
-            let hull = &self.hull;
-            let outside = |q: Coord<f64>| {
-                hull.len() >= 3
-                    && (0..hull.len()).any(|i| orient(hull[i], hull[(i + 1) % hull.len()], q) < 0.0)
-            };
-            for k in 0..present.len() {
-                if wanted[k] && !present[k] && !outside(node(k)) {
-                    return false;
-                }
-            }
-        }
-        self.check_epoch = self.check_epoch.wrapping_add(1);
-        if self.check_epoch == 0 {
-            self.checked.iter_mut().for_each(|m| *m = 0);
-            self.check_epoch = 1;
-        }
-        self.checked.resize(self.tv.len(), 0);
-        let limit = bound * (1.0 - 1e-6);
-        for (k, &p) in present.iter().enumerate() {
-            if !p {
-                continue;
-            }
-            let t = self.node_tri[k] as usize;
-            if self.checked[t] == self.check_epoch {
-                continue;
-            }
-            self.checked[t] = self.check_epoch;
-            let [a, b, c] = self.tv[t].map(|v| self.pts[v as usize]);
-            let (bx, by) = (b.x - a.x, b.y - a.y);
-            let (cx, cy) = (c.x - a.x, c.y - a.y);
-            let d = 2.0 * (bx * cy - by * cx);
-            let (b2, c2) = (bx * bx + by * by, cx * cx + cy * cy);
-            let ux = (cy * b2 - by * c2) / d;
-            let uy = (bx * c2 - cx * b2) / d;
-            let r = (ux * ux + uy * uy).sqrt();
-            let (ox, oy) = (a.x + ux, a.y + uy);
-            if !(ox.abs() + r < limit && oy.abs() + r < limit) {
-                return false;
-            }
-        }
-        true
-    }
-
-    /// Copies the finite samples with `|x|, |y| ≤ bound` into `pts`/`hts`, scaled by a
-    /// power of two so that the largest coordinate magnitude lies in `[1, 4)` (below 1
-    /// only if it is subnormal); returns that factor. Sets `excluded` when a finite
-    /// sample fell outside the bound.
-    fn load(&mut self, xs: &[f64], ys: &[f64], hs: &[f64], bound: f64) -> f64 {
+    /// Copies the finite samples into `pts`/`hts`, scaled by a power of two so that the
+    /// largest coordinate magnitude lies in `[1, 4)` (below 1 only if it is subnormal);
+    /// returns that factor.
+    fn load(&mut self, xs: &[f64], ys: &[f64], hs: &[f64]) -> f64 {
         self.pts.clear();
         self.hts.clear();
         self.src.clear();
-        self.excluded = false;
         let mut max = 0.0f64;
         for (i, ((&x, &y), &h)) in xs.iter().zip(ys).zip(hs).enumerate() {
             if x.is_finite() && y.is_finite() && h.is_finite() {
-                if !(x.abs() <= bound && y.abs() <= bound) {
-                    self.excluded = true;
-                    continue;
-                }
                 self.pts.push(Coord { x, y });
                 self.hts.push(h);
                 self.src.push(i as u32);
@@ -747,8 +594,6 @@ impl LinearInterpolator {
         values: &mut [f64],
         present: &mut [bool],
     ) {
-        self.node_tri.clear();
-        self.node_tri.resize(nb * nb, 0);
         let c = (nb as f64 - 1.0) * 0.5;
         self.grid.clear();
         self.grid
@@ -777,7 +622,6 @@ impl LinearInterpolator {
                 if let Some(val) = barycentric(w0, w1, w2, h[0], h[1], h[2]) {
                     values[a * nb + b] = val;
                     present[a * nb + b] = true;
-                    self.node_tri[a * nb + b] = t;
                 }
             }
         }
@@ -1124,12 +968,10 @@ mod tests {
             plane_case(&pts, al, be, ga, 0.2, 11);
         }
 
-        /// The local triangulation gives the full one's values at every wanted node,
-        /// whether it sufficed or fell back; both paths are exercised.
+        /// The wanted nodes get the full block's values; the others stay missing.
         #[test]
-        fn local_nodes_match_full_block(
+        fn wanted_nodes_match_full_block(
             pts in prop::collection::vec((-1.0f64..1.0, -1.0f64..1.0, -0.1f64..0.1), 3..=150),
-            margin in 0.0f64..0.6,
             holes in prop::collection::vec(0usize..121, 0..30),
         ) {
             let (xs, ys, hs): (Vec<f64>, Vec<f64>, Vec<f64>) = (
@@ -1146,11 +988,11 @@ mod tests {
             let (mut v0, mut p0) = (vec![0.0; nb * nb], vec![false; nb * nb]);
             li.interpolate_block(&xs, &ys, &hs, s, nb, &mut v0, &mut p0);
             let (mut v1, mut p1) = (vec![0.0; nb * nb], vec![false; nb * nb]);
-            li.interpolate_nodes(&xs, &ys, &hs, s, nb, &wanted, margin, &mut v1, &mut p1);
+            li.interpolate_nodes(&xs, &ys, &hs, s, nb, &wanted, &mut v1, &mut p1);
             for k in 0..nb * nb {
                 if wanted[k] {
                     prop_assert_eq!(p0[k], p1[k], "node {}", k);
-                    prop_assert!((v0[k] - v1[k]).abs() <= 1e-12, "node {}: {} vs {}", k, v0[k], v1[k]);
+                    prop_assert_eq!(v0[k].to_bits(), v1[k].to_bits(), "node {}", k);
                 } else {
                     prop_assert!(!p1[k]);
                 }
@@ -1228,38 +1070,6 @@ mod tests {
     }
 
     /// Former failures: huge, mixed magnitudes (subnormal weights, index overflow).
-    /// Both outcomes of the locality check occur on dense and sparse samples, and a
-    /// missing node outside every sample's hull does not force the fallback.
-    #[test]
-    fn local_triangulation_suffices_when_dense() {
-        let (nb, s) = (11, 0.1);
-        let wanted = vec![true; nb * nb];
-        let mut li = LinearInterpolator::new();
-        let (mut v, mut p) = (vec![0.0; nb * nb], vec![false; nb * nb]);
-        let mut r = Rng(5);
-        let mut sample = |n: usize, x_max: f64| {
-            let xs: Vec<f64> = (0..n).map(|_| r.uniform(-1.0, x_max)).collect();
-            let ys: Vec<f64> = (0..n).map(|_| r.uniform(-1.0, 1.0)).collect();
-            (xs, ys)
-        };
-        let (mut dense, mut sparse, mut border) = (0, 0, 0);
-        for _ in 0..50 {
-            let (xs, ys) = sample(400, 1.0);
-            dense +=
-                li.interpolate_nodes(&xs, &ys, &xs, s, nb, &wanted, 0.25, &mut v, &mut p) as usize;
-            let (xs, ys) = sample(12, 1.0);
-            sparse +=
-                li.interpolate_nodes(&xs, &ys, &xs, s, nb, &wanted, 0.1, &mut v, &mut p) as usize;
-            // A scan border at x = 0.3: nodes beyond it are missing either way.
-            let (xs, ys) = sample(400, 0.3);
-            border +=
-                li.interpolate_nodes(&xs, &ys, &xs, s, nb, &wanted, 0.25, &mut v, &mut p) as usize;
-        }
-        assert!(dense >= 45, "dense: {dense} of 50 without fallback");
-        assert!(sparse <= 5, "sparse: {sparse} of 50 without fallback");
-        assert!(border >= 40, "border: {border} of 50 without fallback");
-    }
-
     #[test]
     fn extreme_magnitude_regressions() {
         let cases: [(&[(f64, f64)], f64); 2] = [
