@@ -7,17 +7,20 @@
 //! [`JobReport`].
 
 use std::path::{Component, Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::io::atomic::{self, Staged};
 use crate::io::config::JobSpec;
 use crate::io::ply::{
     self, Column, ColumnData, Encoding, PlyCloud, PlyError, ReadOptions, ScalarType,
 };
 use crate::params::NonFinitePolicy;
 use crate::pipeline::{self, DenoiseReport, Observer, ScanInput};
+use crate::resources::{self, Budget, BudgetSource, MemoryEstimate, ScanCounts};
 use crate::scanset::Pose;
 
 /// Why a job failed.
@@ -78,9 +81,32 @@ pub enum JobError {
         /// The cause.
         source: std::io::Error,
     },
-    /// An output could not be written.
-    #[error(transparent)]
-    Write(Box<PlyError>),
+    /// An output could not be written (staged) or renamed into place.
+    #[error("{path}: cannot write output: {source}{}", replaced_note(.replaced))]
+    Output {
+        /// The output.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+        /// Outputs of this job already replaced when a later rename failed.
+        replaced: Vec<PathBuf>,
+    },
+    /// The job's estimated memory exceeds the budget.
+    #[error("needs an estimated {} of memory ({} target points, up to {} neighbour-list entries each), more than {} of {}; lower neighbors.k_max, split the job, or set the budget with --max-memory", resources::human(*needed), target_points, estimate.max_entries_per_point, budget.source, resources::human(budget.bytes))]
+    Memory {
+        /// The estimate.
+        estimate: MemoryEstimate,
+        /// Bytes compared with the budget (see [`MemoryCheck::needed`]).
+        needed: u64,
+        /// Target points.
+        target_points: usize,
+        /// The budget it exceeds.
+        budget: Budget,
+    },
+    /// An interruption (SIGINT, SIGTERM) arrived before the job's computation started;
+    /// nothing was written.
+    #[error("interrupted before denoising; nothing written")]
+    Interrupted,
     /// The algorithm refused the input.
     #[error(transparent)]
     Pipeline(#[from] pipeline::PipelineError),
@@ -122,6 +148,11 @@ pub struct JobReport {
     pub target_points: usize,
     /// The resolved parameters.
     pub params: crate::params::Params,
+    /// The job's local origin (world units), subtracted before and added back after
+    /// the computation.
+    pub origin: [f64; 3],
+    /// The memory estimate and the budget it was checked against.
+    pub memory: MemoryCheck,
     /// What the algorithm measured.
     pub denoise: DenoiseReport,
     /// Seconds spent reading inputs.
@@ -288,63 +319,312 @@ fn normalise(p: &Path) -> PathBuf {
     out
 }
 
-fn same_file(a: &Path, b: &Path) -> bool {
+/// Whether `a` and `b` name the same file: equal after making them absolute and
+/// resolving `.` and `..` lexically, equal after resolving symbolic links (where they
+/// exist), or, on Unix, the same inode (hard links).
+pub fn same_file(a: &Path, b: &Path) -> bool {
     if normalise(a) == normalise(b) {
         return true;
     }
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(x), Ok(y)) => x == y,
-        _ => false,
+    if let (Ok(x), Ok(y)) = (a.canonicalize(), b.canonicalize()) {
+        if x == y {
+            return true;
+        }
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        if let (Ok(x), Ok(y)) = (std::fs::metadata(a), std::fs::metadata(b)) {
+            return x.dev() == y.dev() && x.ino() == y.ino();
+        }
+    }
+    false
+}
+
+/// A fingerprint of everything that decides a job's outputs: the `beltrami` version,
+/// the job's resolved spec (scans, poses, weights, targets, outputs, parameters), the
+/// encoding, and each scan file's size and modification time. `--skip-existing` reruns
+/// a job whose fingerprint changed.
+pub fn fingerprint(spec: &JobSpec, ascii: bool) -> String {
+    let mut h = Fnv1a::default();
+    h.write(env!("CARGO_PKG_VERSION").as_bytes());
+    h.write(format!("{spec:?}").as_bytes());
+    h.write(&[u8::from(ascii || spec.output.ascii)]);
+    for s in &spec.scans {
+        match std::fs::metadata(&s.path) {
+            Ok(m) => {
+                h.write(&m.len().to_le_bytes());
+                let mtime = m
+                    .modified()
+                    .ok()
+                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                    .map_or(0, |d| d.as_nanos());
+                h.write(&mtime.to_le_bytes());
+            }
+            Err(_) => h.write(b"missing"),
+        }
+    }
+    format!("{:016x}", h.0)
+}
+
+/// 64-bit FNV-1a: stable across Rust versions and platforms (unlike `DefaultHasher`).
+struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Fnv1a(0xcbf2_9ce4_8422_2325)
     }
 }
 
-/// Reads, denoises and writes one job.
+impl Fnv1a {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= u64::from(b);
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+        // Separate fields, so ("ab", "c") and ("a", "bc") differ.
+        self.0 ^= 0xff;
+        self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+    }
+}
+
+/// How to run a job.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions<'a> {
+    /// Write ASCII PLY whatever the config says.
+    pub ascii: bool,
+    /// Memory budget in bytes (`--max-memory`). `None`: the memory available now
+    /// ([`resources::available_memory`]), where it can be read; no check elsewhere.
+    pub max_memory: Option<u64>,
+    /// Set (by a signal handler) to stop: checked before reading and before denoising;
+    /// the job then fails with [`JobError::Interrupted`] and writes nothing. Once the
+    /// computation has finished the job writes its outputs regardless.
+    pub cancel: Option<&'a AtomicBool>,
+}
+
+/// The memory check made before the computation.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MemoryCheck {
+    /// The estimate (an upper bound for the neighbour lists).
+    pub estimate: MemoryEstimate,
+    /// What it was compared with; `None` when no budget was given and the available
+    /// memory cannot be read.
+    pub budget: Option<Budget>,
+    /// Bytes compared with the budget: the whole estimate for `--max-memory`, the
+    /// estimate less the scans already read for the available memory.
+    pub needed: u64,
+}
+
+/// A coordinate written as f32 may be rounded by at most this fraction of σ; beyond it
+/// the output is written with double coordinates.
+pub const F32_MAX_ROUNDING_SIGMAS: f64 = 0.01;
+
+/// Reads, denoises and writes one job, with default [`RunOptions`] (memory checked
+/// against the available memory, no interruption).
 pub fn run_job(
     spec: &JobSpec,
     ascii: bool,
     observer: &dyn Observer,
 ) -> Result<JobReport, JobError> {
+    run_job_with(
+        spec,
+        &RunOptions {
+            ascii,
+            ..RunOptions::default()
+        },
+        observer,
+    )
+}
+
+/// The per-job origin subtracted before the computation: the centre of the bounding box
+/// of all posed points, rounded to whole world units (so it is exact and the same for
+/// a set and its translation by whole units).
+pub fn local_origin(scans: &[LoadedScan]) -> [f64; 3] {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in scans.iter().flat_map(|s| s.world.iter()) {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let mut o = [0.0; 3];
+    for k in 0..3 {
+        if lo[k].is_finite() && hi[k].is_finite() {
+            o[k] = (lo[k] + (hi[k] - lo[k]) / 2.0).round();
+        }
+    }
+    o
+}
+
+/// Estimates the job's memory and compares it with the budget.
+pub fn check_memory(
+    spec: &JobSpec,
+    scans: &[LoadedScan],
+    max_memory: Option<u64>,
+) -> Result<MemoryCheck, JobError> {
+    let counts: Vec<ScanCounts> = scans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| ScanCounts {
+            points: s.world.len(),
+            property_bytes: s
+                .cloud
+                .columns
+                .iter()
+                .map(|c| c.data.scalar_type().size())
+                .sum(),
+            target: spec.targets.contains(&i),
+        })
+        .collect();
+    let estimate = resources::estimate(&counts, &spec.params, spec.output.merged.is_some());
+    let budget = match max_memory {
+        Some(bytes) => Some(Budget {
+            bytes,
+            source: BudgetSource::MaxMemory,
+        }),
+        None => resources::available_memory(),
+    };
+    let needed = match budget {
+        // The scans are already in memory, so the available memory no longer counts them.
+        Some(b) if b.source != BudgetSource::MaxMemory => {
+            estimate.total.saturating_sub(estimate.inputs)
+        }
+        _ => estimate.total,
+    };
+    if let Some(b) = budget {
+        if needed > b.bytes {
+            return Err(JobError::Memory {
+                estimate,
+                needed,
+                target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
+                budget: b,
+            });
+        }
+    }
+    Ok(MemoryCheck {
+        estimate,
+        budget,
+        needed,
+    })
+}
+
+/// The largest absolute coordinate.
+fn max_abs(points: &[[f64; 3]]) -> f64 {
+    points
+        .iter()
+        .flatten()
+        .filter(|v| v.is_finite())
+        .fold(0.0, |m: f64, v| m.max(v.abs()))
+}
+
+/// How far f32 may round a coordinate of magnitude up to `m`: half its spacing there.
+pub fn f32_rounding(m: f64) -> f64 {
+    let f = m as f32;
+    if !f.is_finite() {
+        return f64::INFINITY;
+    }
+    (f.next_up() as f64 - f as f64) / 2.0
+}
+
+/// The coordinate type of an output: double when any of its inputs is double, or when
+/// f32 would round its coordinates by more than [`F32_MAX_ROUNDING_SIGMAS`] · σ (then
+/// with a note).
+fn output_type(
+    input: ScalarType,
+    positions: &[[f64; 3]],
+    sigma: f64,
+    what: &str,
+    notes: &mut Vec<String>,
+) -> ScalarType {
+    if input == ScalarType::F64 {
+        return ScalarType::F64;
+    }
+    let m = max_abs(positions);
+    let r = f32_rounding(m);
+    if r > F32_MAX_ROUNDING_SIGMAS * sigma {
+        notes.push(format!(
+            "{what}: written with double coordinates although the input has float ones: float would round coordinates up to {m:.6e} by up to {r:.3e}, more than σ/100 ({:.3e})",
+            sigma * F32_MAX_ROUNDING_SIGMAS
+        ));
+        ScalarType::F64
+    } else {
+        ScalarType::F32
+    }
+}
+
+/// Reads, denoises and writes one job.
+///
+/// Steps: check the outputs against the inputs; read and pose the scans; check the memory
+/// estimate; subtract the job's [`local_origin`] from every point and sensor; denoise;
+/// write every output to a temporary file first and rename them into place only when all
+/// are complete. Nothing is written when any step before the renames fails.
+pub fn run_job_with(
+    spec: &JobSpec,
+    options: &RunOptions<'_>,
+    observer: &dyn Observer,
+) -> Result<JobReport, JobError> {
+    let cancelled = || options.cancel.is_some_and(|c| c.load(Ordering::SeqCst));
     check_outputs(spec)?;
+    if cancelled() {
+        return Err(JobError::Interrupted);
+    }
     let mut notes = Vec::new();
     observer.phase("reading scans");
     let clock = Instant::now();
-    let scans = load_scans(spec, &mut notes)?;
+    let mut scans = load_scans(spec, &mut notes)?;
     let load_s = clock.elapsed().as_secs_f64();
+    let memory = check_memory(spec, &scans, options.max_memory)?;
+    if cancelled() {
+        return Err(JobError::Interrupted);
+    }
 
+    // Survey coordinates (1e5 to 1e7) with mm detail: compute relative to one
+    // job-wide origin, so the algorithm sees small numbers.
+    let origin = local_origin(&scans);
+    let o = Vector3::from(origin);
+    for s in &mut scans {
+        for p in &mut s.world {
+            for k in 0..3 {
+                p[k] -= origin[k];
+            }
+        }
+    }
+    let sensors: Vec<Vector3<f64>> = scans.iter().map(|s| s.pose.translation - o).collect();
     let inputs: Vec<ScanInput<'_>> = scans
         .iter()
-        .map(|s| ScanInput {
+        .zip(&sensors)
+        .map(|(s, t)| ScanInput {
             name: &s.name,
             points: &s.world,
-            sensor: [
-                s.pose.translation.x,
-                s.pose.translation.y,
-                s.pose.translation.z,
-            ],
+            sensor: [t.x, t.y, t.z],
             weight: s.weight,
             sigma: s.sigma,
         })
         .collect();
     let outcome = pipeline::denoise(&inputs, &spec.targets, &spec.params, observer)?;
+    let sigma = outcome.report.sigma;
 
     observer.phase("writing outputs");
     let clock = Instant::now();
-    let encoding = if ascii || spec.output.ascii {
+    let encoding = if options.ascii || spec.output.ascii {
         Encoding::Ascii
     } else {
         Encoding::BinaryLittleEndian
     };
-    let mut outputs = Vec::new();
+    let mut staged: Vec<Staged> = Vec::new();
     for (k, &t) in spec.targets.iter().enumerate() {
         let Some(path) = spec.output.per_scan_path(&scans[t].name) else {
             continue;
         };
         let s = &scans[t];
         let rt = s.pose.rotation.transpose();
+        // Sensor frame: Rᵀ (p_world − t) = Rᵀ (p_local − (t − origin)).
+        let t_local = sensors[t];
         let positions: Vec<[f64; 3]> = outcome.positions[k]
             .iter()
             .map(|p| {
-                let q = s.pose.apply_inverse(&Vector3::from(*p));
+                let q = rt * (Vector3::from(*p) - t_local);
                 [q.x, q.y, q.z]
             })
             .collect();
@@ -355,23 +635,54 @@ pub fn run_job(
                 [q.x, q.y, q.z]
             })
             .collect();
+        let position_type = output_type(
+            s.cloud.position_type,
+            &positions,
+            sigma,
+            &path.display().to_string(),
+            &mut notes,
+        );
         let cloud = with_results(
             &s.cloud,
-            s.cloud.position_type,
+            position_type,
             positions,
             &normals,
             &outcome.unstable[k],
             None,
         );
-        write(&path, &cloud, encoding)?;
-        outputs.push(path);
+        staged.push(stage_output(&path, &cloud, encoding)?);
     }
     if let Some(path) = &spec.output.merged {
-        let cloud = merged_cloud(&scans, &spec.targets, &outcome, &mut notes);
-        write(path, &cloud, encoding)?;
-        outputs.push(path.clone());
+        let cloud = merged_cloud(&scans, &spec.targets, &outcome, origin, &mut notes);
+        staged.push(stage_output(path, &cloud, encoding)?);
     }
+    let mut outputs: Vec<PathBuf> = Vec::new();
+    for file in staged.drain(..) {
+        let path = file.destination().to_path_buf();
+        // The remaining staged files are dropped (and removed) on an error.
+        file.commit().map_err(|source| JobError::Output {
+            path: path.clone(),
+            source,
+            replaced: outputs.clone(),
+        })?;
+        outputs.push(path);
+    }
+    // Per-scan outputs come first in `staged`, then the merged one; keep that order.
     let write_s = clock.elapsed().as_secs_f64();
+
+    for (i, s) in scans.iter().enumerate() {
+        if s.cloud.position_type == ScalarType::F32 {
+            let r = f32_rounding(max_abs(&s.cloud.positions));
+            if r > F32_MAX_ROUNDING_SIGMAS * sigma {
+                notes.push(format!(
+                    "{}: scan {i} has float coordinates up to {:.6e}, stored to within {r:.3e}, coarser than σ/100 ({:.3e}); its input detail is limited by that",
+                    s.path.display(),
+                    max_abs(&s.cloud.positions),
+                    sigma * F32_MAX_ROUNDING_SIGMAS
+                ));
+            }
+        }
+    }
 
     let report = &outcome.report;
     let scan_reports = scans
@@ -397,6 +708,8 @@ pub fn run_job(
         targets: spec.targets.clone(),
         target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
         params: spec.params,
+        origin,
+        memory,
         denoise: outcome.report,
         load_s,
         write_s,
@@ -405,14 +718,33 @@ pub fn run_job(
     })
 }
 
-fn write(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<(), JobError> {
+/// Creates the output's folder and writes the cloud to a fsynced temporary beside it.
+fn stage_output(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<Staged, JobError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| JobError::OutputDir {
             path: dir.to_path_buf(),
             source,
         })?;
     }
-    ply::write_ply(path, cloud, encoding).map_err(|e| JobError::Write(Box::new(e)))
+    atomic::stage(path, |w| ply::write_ply_to(&mut *w, cloud, encoding)).map_err(|source| {
+        JobError::Output {
+            path: path.to_path_buf(),
+            source,
+            replaced: Vec::new(),
+        }
+    })
+}
+
+fn replaced_note(replaced: &[PathBuf]) -> String {
+    if replaced.is_empty() {
+        String::new()
+    } else {
+        let list: Vec<String> = replaced.iter().map(|p| p.display().to_string()).collect();
+        format!(
+            " (outputs already replaced by this job: {})",
+            list.join(", ")
+        )
+    }
 }
 
 /// Names the outputs define themselves; input columns of these names are replaced.
@@ -464,10 +796,17 @@ fn merged_cloud(
     scans: &[LoadedScan],
     targets: &[usize],
     outcome: &pipeline::Outcome,
+    origin: [f64; 3],
     notes: &mut Vec<String>,
 ) -> PlyCloud {
     let first = &scans[targets[0]].cloud;
-    let position_type = if targets
+    let positions: Vec<[f64; 3]> = outcome
+        .positions
+        .iter()
+        .flatten()
+        .map(|p| [p[0] + origin[0], p[1] + origin[1], p[2] + origin[2]])
+        .collect();
+    let input_type = if targets
         .iter()
         .any(|&t| scans[t].cloud.position_type == ScalarType::F64)
     {
@@ -475,6 +814,13 @@ fn merged_cloud(
     } else {
         ScalarType::F32
     };
+    let position_type = output_type(
+        input_type,
+        &positions,
+        outcome.report.sigma,
+        "merged output",
+        notes,
+    );
     let mut columns = Vec::new();
     for col in first
         .columns
@@ -504,7 +850,6 @@ fn merged_cloud(
             ));
         }
     }
-    let positions: Vec<[f64; 3]> = outcome.positions.iter().flatten().copied().collect();
     let normals: Vec<[f64; 3]> = outcome.normals.iter().flatten().copied().collect();
     let scan_index: Vec<u16> = targets
         .iter()

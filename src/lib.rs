@@ -42,6 +42,7 @@ pub mod params;
 pub mod pipeline;
 pub mod quadric;
 pub mod report;
+pub mod resources;
 pub mod scanset;
 pub mod synth;
 pub mod synthetic;

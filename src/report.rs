@@ -2,20 +2,69 @@
 //! serialised as JSON (`--report FILE.json`) and summarised for people.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
 use crate::job::JobReport;
 
 /// Outcome of one job.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum JobStatus {
     /// All outputs written.
     Succeeded,
     /// The job failed; nothing it would have written is left half-done.
     Failed,
+    /// Not run: `--skip-existing` found it finished by an earlier run (same fingerprint,
+    /// every output present with the recorded size).
+    Skipped,
+    /// Stopped by an interruption before its computation; nothing written.
+    Interrupted,
+    /// Not started because the run was interrupted (or, in a report written during the
+    /// run, not started yet).
+    NotRun,
+    /// Running (only in a report written during the run; a report left with it came
+    /// from a run that was killed).
+    Running,
+}
+
+impl JobStatus {
+    /// Whether the job's outputs are complete and current (succeeded now or earlier).
+    pub fn is_done(self) -> bool {
+        matches!(self, JobStatus::Succeeded | JobStatus::Skipped)
+    }
+
+    /// The status as written in the JSON report.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobStatus::Succeeded => "succeeded",
+            JobStatus::Failed => "failed",
+            JobStatus::Skipped => "skipped",
+            JobStatus::Interrupted => "interrupted",
+            JobStatus::NotRun => "not_run",
+            JobStatus::Running => "running",
+        }
+    }
+}
+
+/// One output file of a finished job.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct OutputFile {
+    /// The file.
+    pub path: PathBuf,
+    /// Its size in bytes when it was written.
+    pub bytes: u64,
+}
+
+impl OutputFile {
+    /// Records `path` with its current size.
+    pub fn of(path: &Path) -> std::io::Result<OutputFile> {
+        Ok(OutputFile {
+            path: path.to_path_buf(),
+            bytes: std::fs::metadata(path)?.len(),
+        })
+    }
 }
 
 /// One job's entry in the run report.
@@ -31,6 +80,29 @@ pub struct JobEntry {
     pub report: Option<JobReport>,
     /// Wall-clock seconds.
     pub seconds: f64,
+    /// The job's fingerprint (`job::fingerprint`), for `--skip-existing`.
+    pub fingerprint: Option<String>,
+    /// The files it wrote (succeeded) or that an earlier run wrote (skipped).
+    pub outputs: Vec<OutputFile>,
+    /// For a skipped job: its entry in the earlier report, verbatim.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub previous: Option<serde_json::Value>,
+}
+
+impl JobEntry {
+    /// An entry with only a name and a status.
+    pub fn new(name: &str, status: JobStatus) -> JobEntry {
+        JobEntry {
+            name: name.to_string(),
+            status,
+            error: None,
+            report: None,
+            seconds: 0.0,
+            fingerprint: None,
+            outputs: Vec::new(),
+            previous: None,
+        }
+    }
 }
 
 /// The whole run.
@@ -42,6 +114,10 @@ pub struct RunReport {
     pub config: Option<PathBuf>,
     /// Worker threads used.
     pub threads: usize,
+    /// Whether an interruption (SIGINT, SIGTERM, SIGHUP) stopped the run.
+    pub interrupted: bool,
+    /// Whether the run has ended (false in the report written after each job).
+    pub finished: bool,
     /// Jobs in run order.
     pub jobs: Vec<JobEntry>,
 }
@@ -49,9 +125,19 @@ pub struct RunReport {
 impl RunReport {
     /// Whether every job succeeded.
     pub fn all_succeeded(&self) -> bool {
-        self.jobs
-            .iter()
-            .all(|j| matches!(j.status, JobStatus::Succeeded))
+        self.jobs.iter().all(|j| j.status.is_done())
+    }
+
+    /// The process exit code: 0 when every job succeeded (or was skipped as finished),
+    /// 130 when the run was interrupted, else 1.
+    pub fn exit_code(&self) -> i32 {
+        if self.interrupted {
+            EXIT_INTERRUPTED
+        } else if self.all_succeeded() {
+            0
+        } else {
+            1
+        }
     }
 
     /// A short human summary, one block per job.
@@ -93,6 +179,22 @@ impl RunReport {
                         let _ = writeln!(s, "  note: {note}");
                     }
                 }
+                (JobStatus::Skipped, _) => {
+                    let _ = writeln!(s, "job '{}': skipped: finished in an earlier run", j.name);
+                }
+                (JobStatus::Interrupted, _) => {
+                    let _ = writeln!(
+                        s,
+                        "job '{}': INTERRUPTED before denoising; nothing written",
+                        j.name
+                    );
+                }
+                (JobStatus::NotRun, _) => {
+                    let _ = writeln!(s, "job '{}': not run", j.name);
+                }
+                (JobStatus::Running, _) => {
+                    let _ = writeln!(s, "job '{}': running", j.name);
+                }
                 _ => {
                     let _ = writeln!(
                         s,
@@ -103,13 +205,146 @@ impl RunReport {
                 }
             }
         }
-        let ok = self
-            .jobs
-            .iter()
-            .filter(|j| matches!(j.status, JobStatus::Succeeded))
-            .count();
-        let _ = writeln!(s, "{ok} of {} jobs succeeded", self.jobs.len());
+        let count = |st: JobStatus| self.jobs.iter().filter(|j| j.status == st).count();
+        let _ = write!(
+            s,
+            "{} of {} jobs succeeded",
+            count(JobStatus::Succeeded),
+            self.jobs.len()
+        );
+        for (st, what) in [
+            (JobStatus::Skipped, "skipped (finished earlier)"),
+            (JobStatus::Failed, "failed"),
+            (JobStatus::Interrupted, "interrupted"),
+            (JobStatus::NotRun, "not run"),
+        ] {
+            let n = count(st);
+            if n > 0 {
+                let _ = write!(s, ", {n} {what}");
+            }
+        }
+        if self.interrupted {
+            let _ = write!(s, " (interrupted; rerun with --skip-existing to finish)");
+        }
+        let _ = writeln!(s);
         s
+    }
+}
+
+/// Exit code of an interrupted run (128 + SIGINT, whichever signal it was).
+pub const EXIT_INTERRUPTED: i32 = 130;
+
+/// What an earlier report says about one job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreviousJob {
+    /// Its status there.
+    pub status: String,
+    /// Its fingerprint there.
+    pub fingerprint: Option<String>,
+    /// The outputs recorded there.
+    pub outputs: Vec<OutputFile>,
+    /// The entry verbatim.
+    pub entry: serde_json::Value,
+}
+
+/// Why an earlier report cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: cannot read the earlier report for --skip-existing: {message}", path.display())]
+pub struct PreviousReportError {
+    /// The report.
+    pub path: PathBuf,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// The jobs of an earlier run report (`--report` file), by name. A missing file gives
+/// an empty list (nothing finished yet); an unreadable or malformed one is an error.
+pub fn read_previous(path: &Path) -> Result<Vec<(String, PreviousJob)>, PreviousReportError> {
+    let err = |message: String| PreviousReportError {
+        path: path.to_path_buf(),
+        message,
+    };
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(err(e.to_string())),
+    };
+    let json: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|e| err(format!("not JSON: {e}")))?;
+    let jobs = json
+        .get("jobs")
+        .and_then(|j| j.as_array())
+        .ok_or_else(|| err("no `jobs` list (not a beltrami run report?)".into()))?;
+    let mut out = Vec::new();
+    for j in jobs {
+        let Some(name) = j.get("name").and_then(|n| n.as_str()) else {
+            return Err(err("a job entry without a name".into()));
+        };
+        let outputs = j
+            .get("outputs")
+            .and_then(|o| o.as_array())
+            .map(|list| {
+                list.iter()
+                    .filter_map(|o| {
+                        Some(OutputFile {
+                            path: PathBuf::from(o.get("path")?.as_str()?),
+                            bytes: o.get("bytes")?.as_u64()?,
+                        })
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        out.push((
+            name.to_string(),
+            PreviousJob {
+                status: j
+                    .get("status")
+                    .and_then(|s| s.as_str())
+                    .unwrap_or("")
+                    .to_string(),
+                fingerprint: j
+                    .get("fingerprint")
+                    .and_then(|f| f.as_str())
+                    .map(str::to_string),
+                outputs,
+                entry: j.clone(),
+            },
+        ));
+    }
+    Ok(out)
+}
+
+impl PreviousJob {
+    /// Whether this earlier entry shows the job finished with the same `fingerprint`
+    /// and exactly the `outputs` it would write now, each still present with its
+    /// recorded size; `Err` says why not.
+    pub fn finished(&self, fingerprint: &str, outputs: &[PathBuf]) -> Result<(), String> {
+        if self.status != "succeeded" && self.status != "skipped" {
+            return Err(format!("its earlier status is '{}'", self.status));
+        }
+        if self.fingerprint.as_deref() != Some(fingerprint) {
+            return Err("its config, parameters or input files changed".into());
+        }
+        let mut recorded: Vec<&Path> = self.outputs.iter().map(|o| o.path.as_path()).collect();
+        let mut wanted: Vec<&Path> = outputs.iter().map(|p| p.as_path()).collect();
+        recorded.sort();
+        wanted.sort();
+        if recorded != wanted {
+            return Err("its outputs changed".into());
+        }
+        for o in &self.outputs {
+            match std::fs::metadata(&o.path) {
+                Ok(m) if m.is_file() && m.len() == o.bytes => {}
+                Ok(_) => {
+                    return Err(format!(
+                        "{} differs from the file it wrote",
+                        o.path.display()
+                    ))
+                }
+                Err(_) => return Err(format!("{} is missing", o.path.display())),
+            }
+        }
+        Ok(())
     }
 }
 

@@ -6,6 +6,7 @@ mod synth;
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -16,7 +17,8 @@ use beltrami::io::config::{self, JobSpec, OutputSpec, ScanSpec};
 use beltrami::job;
 use beltrami::params::{NoiseSigma, Params, UpdateMode};
 use beltrami::pipeline::{IterationStats, Observer};
-use beltrami::report::{JobEntry, JobStatus, RunReport};
+use beltrami::report::{self, JobEntry, JobStatus, OutputFile, RunReport};
+use beltrami::resources;
 use beltrami::scanset::Pose;
 
 /// Denoise registered 3D scans of one object with the multi-scan patch-space Beltrami flow.
@@ -27,7 +29,7 @@ use beltrami::scanset::Pose;
 #[derive(Debug, Parser)]
 #[command(name = "beltrami", version, about, long_about = None)]
 #[command(
-    after_help = "Examples:\n  beltrami check configs/bunny.yaml\n  beltrami run configs/bunny.yaml --report out/report.json\n  beltrami denoise a.ply b.ply -o denoised.ply --sigma auto\n\nExit codes: 0 all jobs succeeded, 1 some job failed, 2 usage or config error."
+    after_help = "Examples:\n  beltrami check configs/bunny.yaml\n  beltrami run configs/bunny.yaml --report out/report.json\n  beltrami denoise a.ply b.ply -o denoised.ply --sigma auto\n\nExit codes: 0 all jobs succeeded, 1 some job failed, 2 usage or config error, 130 interrupted (SIGINT, SIGTERM, SIGHUP)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -62,6 +64,15 @@ struct Common {
     /// Write ASCII PLY instead of binary little-endian.
     #[arg(long)]
     ascii: bool,
+    /// Memory budget per job, e.g. 500M, 8G (powers of 1024). A job whose estimate
+    /// (docs/hardening.md) exceeds it fails before it starts. Default: the memory
+    /// available when the job starts (Linux; no check elsewhere).
+    #[arg(long, value_name = "SIZE", value_parser = parse_max_memory)]
+    max_memory: Option<u64>,
+}
+
+fn parse_max_memory(text: &str) -> Result<u64, String> {
+    resources::parse_size(text).map_err(|e| e.to_string())
 }
 
 #[derive(Debug, Args)]
@@ -71,6 +82,10 @@ struct RunArgs {
     /// Run only the named job (repeatable).
     #[arg(long = "job", value_name = "NAME")]
     jobs: Vec<String>,
+    /// Resume: skip jobs that the --report file of an earlier run records as finished
+    /// (same config, parameters and input files; every output present). Needs --report.
+    #[arg(long)]
+    skip_existing: bool,
     #[command(flatten)]
     common: Common,
 }
@@ -177,10 +192,75 @@ fn select_jobs(cfg: &config::Config, names: &[String]) -> Result<Vec<JobSpec>> {
 }
 
 fn run(a: RunArgs) -> Result<i32> {
+    if a.skip_existing && a.common.report.is_none() {
+        bail!("--skip-existing needs --report FILE: the report of the earlier run records which jobs finished");
+    }
     let cfg = config::load_config(&a.config)?;
     let jobs = select_jobs(&cfg, &a.jobs)?;
     let threads = init_threads(a.common.threads)?;
-    run_jobs(Some(cfg.path.clone()), &jobs, &a.common, threads)
+    run_jobs(
+        Some(cfg.path.clone()),
+        &jobs,
+        &a.common,
+        threads,
+        a.skip_existing,
+    )
+}
+
+/// Set by the first SIGINT/SIGTERM/SIGHUP: no new job starts.
+static CANCEL: AtomicBool = AtomicBool::new(false);
+/// Signals received.
+static SIGNALS: AtomicUsize = AtomicUsize::new(0);
+
+/// Installs the interruption handler (once per process). The first signal sets
+/// [`CANCEL`]: the current job finishes (its outputs are written if its computation was
+/// under way; a job still reading its scans is abandoned) and no later job starts. A
+/// second signal removes every temporary file being written and exits with 130 at once.
+fn install_interrupt_handler() {
+    let result = ctrlc::set_handler(|| {
+        let n = SIGNALS.fetch_add(1, Ordering::SeqCst) + 1;
+        CANCEL.store(true, Ordering::SeqCst);
+        if n == 1 {
+            eprintln!(
+                "\nbeltrami: interrupted: finishing the current job, then stopping (no further job starts); interrupt again to stop at once and lose the current job"
+            );
+        } else {
+            let removed = beltrami::io::atomic::abandon_all();
+            eprintln!(
+                "beltrami: stopped at once ({removed} temporary files removed); jobs finished before are complete"
+            );
+            std::process::exit(report::EXIT_INTERRUPTED);
+        }
+    });
+    if let Err(e) = result {
+        eprintln!("warning: cannot handle interruptions (Ctrl-C stops at once): {e}");
+    }
+}
+
+/// Refuses a report path that is an input, an output or the config of a job.
+fn check_report_path(path: &Path, config: Option<&Path>, jobs: &[JobSpec]) -> Result<()> {
+    let mut files: Vec<(PathBuf, &str)> = Vec::new();
+    if let Some(c) = config {
+        files.push((c.to_path_buf(), "the config"));
+    }
+    for spec in jobs {
+        files.extend(spec.scans.iter().map(|s| (s.path.clone(), "an input scan")));
+        files.extend(
+            job::output_paths(spec)
+                .into_iter()
+                .map(|p| (p, "an output")),
+        );
+    }
+    for (f, what) in files {
+        if job::same_file(path, &f) {
+            bail!(
+                "--report {}: is {what} ({}); refusing to overwrite it",
+                path.display(),
+                f.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 fn run_jobs(
@@ -188,48 +268,112 @@ fn run_jobs(
     jobs: &[JobSpec],
     common: &Common,
     threads: usize,
+    skip_existing: bool,
 ) -> Result<i32> {
+    if let Some(path) = &common.report {
+        check_report_path(path, config.as_deref(), jobs)?;
+    }
+    let previous = match (&common.report, skip_existing) {
+        (Some(path), true) => report::read_previous(path)?,
+        _ => Vec::new(),
+    };
+    install_interrupt_handler();
     let mut report = RunReport {
         version: env!("CARGO_PKG_VERSION").to_string(),
         config,
         threads,
-        jobs: Vec::new(),
+        interrupted: false,
+        finished: false,
+        jobs: jobs
+            .iter()
+            .map(|j| JobEntry::new(&j.name, JobStatus::NotRun))
+            .collect(),
     };
     let show = !common.quiet && std::io::stderr().is_terminal();
-    for spec in jobs {
+    let options = job::RunOptions {
+        ascii: common.ascii,
+        max_memory: common.max_memory,
+        cancel: Some(&CANCEL),
+    };
+    for (i, spec) in jobs.iter().enumerate() {
+        if CANCEL.load(Ordering::SeqCst) {
+            break;
+        }
+        let fingerprint = job::fingerprint(spec, common.ascii);
+        if let Some((_, prev)) = previous.iter().find(|(n, _)| *n == spec.name) {
+            match prev.finished(&fingerprint, &job::output_paths(spec)) {
+                Ok(()) => {
+                    let entry = &mut report.jobs[i];
+                    entry.status = JobStatus::Skipped;
+                    entry.fingerprint = Some(fingerprint);
+                    entry.outputs = prev.outputs.clone();
+                    entry.previous = Some(prev.entry.clone());
+                    continue;
+                }
+                Err(why) => {
+                    if !common.quiet && prev.status != "not_run" {
+                        eprintln!("job '{}': running again: {why}", spec.name);
+                    }
+                }
+            }
+        }
+        report.jobs[i].status = JobStatus::Running;
+        update_report(common, &report);
         let observer = BarObserver::new(&spec.name, show);
         let clock = Instant::now();
-        let result = job::run_job(spec, common.ascii, &observer);
+        let result = job::run_job_with(spec, &options, &observer);
         observer.finish();
         let seconds = clock.elapsed().as_secs_f64();
-        report.jobs.push(match result {
+        report.jobs[i] = match result {
             Ok(r) => JobEntry {
-                name: spec.name.clone(),
                 status: JobStatus::Succeeded,
-                error: None,
-                report: Some(r),
                 seconds,
+                fingerprint: Some(fingerprint),
+                outputs: r
+                    .outputs
+                    .iter()
+                    .filter_map(|p| OutputFile::of(p).ok())
+                    .collect(),
+                report: Some(r),
+                ..JobEntry::new(&spec.name, JobStatus::Succeeded)
+            },
+            Err(job::JobError::Interrupted) => JobEntry {
+                seconds,
+                error: Some(job::JobError::Interrupted.to_string()),
+                ..JobEntry::new(&spec.name, JobStatus::Interrupted)
             },
             Err(e) => {
                 let msg = format!("{:#}", anyhow::Error::new(e));
                 eprintln!("error: job '{}': {msg}", spec.name);
                 JobEntry {
-                    name: spec.name.clone(),
-                    status: JobStatus::Failed,
                     error: Some(msg),
-                    report: None,
                     seconds,
+                    fingerprint: Some(fingerprint),
+                    ..JobEntry::new(&spec.name, JobStatus::Failed)
                 }
             }
-        });
+        };
+        update_report(common, &report);
     }
+    report.interrupted = CANCEL.load(Ordering::SeqCst);
+    report.finished = true;
     if let Some(path) = &common.report {
         write_json(path, &report, "report")?;
     }
     if !common.quiet {
         eprint!("{}", report.summary());
     }
-    Ok(if report.all_succeeded() { 0 } else { 1 })
+    Ok(report.exit_code())
+}
+
+/// Rewrites the report file during the run (atomically), so it always says which jobs
+/// have finished; a failure is a warning here (the final write reports it as an error).
+fn update_report(common: &Common, report: &RunReport) {
+    if let Some(path) = &common.report {
+        if let Err(e) = write_json(path, report, "report") {
+            eprintln!("warning: {e:#}");
+        }
+    }
 }
 
 /// Writes `value` as pretty JSON through a temporary file renamed into place,
@@ -376,8 +520,9 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
         },
         params,
     };
+    job::check_outputs(&spec)?;
     let threads = init_threads(a.common.threads)?;
-    run_jobs(None, &[spec], &a.common, threads)
+    run_jobs(None, &[spec], &a.common, threads, false)
 }
 
 /// Progress bar on a terminal; nothing otherwise.

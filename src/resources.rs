@@ -1,0 +1,380 @@
+//! Resource limits: a memory estimate per job before it runs, the memory available to
+//! the process, and `--max-memory` sizes.
+//!
+//! The estimate is a pure function of the job's point counts and parameters. It is an
+//! upper bound for the largest part, the neighbour lists: the pipeline stores, per target
+//! point and scan, at most `min(k_max, points in that scan)` neighbour indices (`u32`, in
+//! CSR form with one `u64` offset per point and scan, `neighborhood::NeighborLists`), and
+//! while the per-chunk lists are concatenated both copies exist. In practice a scan
+//! contributes `k_c` (Eq. 9) neighbours where it overlaps the point and none where it
+//! does not, so real jobs stay well below the bound (see `docs/hardening.md`).
+
+use serde::Serialize;
+
+use crate::params::Params;
+
+/// Bytes per point of every scan: the file's positions (f64) and the posed copy the
+/// pipeline reads (f64).
+pub const INPUT_BYTES_PER_POINT: u64 = 24 + 24;
+/// Bytes per point of every scan in the neighbour search: the k-d tree (coordinates,
+/// item index and leaf bookkeeping, about 40 bytes) and the pipeline's concatenated
+/// positions (24).
+pub const SEARCH_BYTES_PER_POINT: u64 = 40 + 24;
+/// Bytes per target point of the flow's per-point state: point ids (8), initial
+/// positions (24), normals (24), planarity (8), and the per-iteration results (72), once
+/// in the per-chunk vectors and once collected.
+pub const FLOW_BYTES_PER_TARGET: u64 = 8 + 24 + 24 + 8 + 2 * 72;
+/// Bytes per target point of the result: positions (24), normals (24), stability flag (1).
+pub const OUTCOME_BYTES_PER_TARGET: u64 = 24 + 24 + 1;
+/// Bytes per point of the largest output being built: positions (24), float normals
+/// (12), `normal_unstable` (1), `scan_index` (2), and the flattened world-frame positions
+/// and normals it is built from (48); plus the carried vertex properties.
+pub const OUTPUT_BYTES_PER_POINT: u64 = 24 + 12 + 1 + 2 + 48;
+/// Bytes per neighbour-list entry (a `u32` point index).
+pub const BYTES_PER_ENTRY: u64 = 4;
+/// Bytes per neighbour-list offset (one `u64` per target point and scan).
+pub const BYTES_PER_OFFSET: u64 = 8;
+/// How many copies of the neighbour lists exist at the peak (per-chunk lists and their
+/// concatenation).
+pub const LIST_COPIES: u64 = 2;
+
+/// What the estimate needs to know about one scan of a job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScanCounts {
+    /// Points used (after dropping non-finite ones).
+    pub points: usize,
+    /// Bytes per point of the other vertex properties carried to the outputs.
+    pub property_bytes: usize,
+    /// Whether the scan is denoised (a target).
+    pub target: bool,
+}
+
+/// The memory a job is expected to need at its peak, in bytes, by part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct MemoryEstimate {
+    /// The sum of the parts.
+    pub total: u64,
+    /// Neighbour lists, at their upper bound.
+    pub neighbor_lists: u64,
+    /// Upper bound on neighbour-list entries per target point (all scans together).
+    pub max_entries_per_point: u64,
+    /// The scans as read and posed, with their vertex properties.
+    pub inputs: u64,
+    /// k-d trees and the pipeline's copy of the positions.
+    pub search: u64,
+    /// Per-target-point state of the flow and its result.
+    pub flow: u64,
+    /// The largest output cloud while it is built.
+    pub output: u64,
+}
+
+/// Estimates the peak memory of denoising `scans` with `params`.
+///
+/// Saturates instead of overflowing, so absurd counts give `u64::MAX`, never a panic.
+pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEstimate {
+    let k_max = params.neighbors.k_max as u64;
+    let n_scans = scans.len() as u64;
+    let mut all_points = 0u64;
+    let mut targets = 0u64;
+    let mut inputs = 0u64;
+    let mut max_entries_per_point = 0u64;
+    let mut merged_props = 0u64;
+    let mut largest_scan_output = 0u64;
+    for s in scans {
+        let n = s.points as u64;
+        all_points = all_points.saturating_add(n);
+        inputs = inputs.saturating_add(
+            n.saturating_mul(INPUT_BYTES_PER_POINT.saturating_add(s.property_bytes as u64)),
+        );
+        max_entries_per_point = max_entries_per_point.saturating_add(k_max.min(n));
+        if s.target {
+            targets = targets.saturating_add(n);
+            merged_props = merged_props.saturating_add(n.saturating_mul(s.property_bytes as u64));
+            largest_scan_output = largest_scan_output.max(
+                n.saturating_mul(OUTPUT_BYTES_PER_POINT.saturating_add(s.property_bytes as u64)),
+            );
+        }
+    }
+    let entries = targets.saturating_mul(max_entries_per_point);
+    let offsets = targets.saturating_mul(n_scans);
+    let neighbor_lists = LIST_COPIES.saturating_mul(
+        entries
+            .saturating_mul(BYTES_PER_ENTRY)
+            .saturating_add(offsets.saturating_mul(BYTES_PER_OFFSET)),
+    );
+    let search = all_points.saturating_mul(SEARCH_BYTES_PER_POINT);
+    let flow = targets.saturating_mul(FLOW_BYTES_PER_TARGET + OUTCOME_BYTES_PER_TARGET);
+    let output = if merged {
+        targets
+            .saturating_mul(OUTPUT_BYTES_PER_POINT)
+            .saturating_add(merged_props)
+            .max(largest_scan_output)
+    } else {
+        largest_scan_output
+    };
+    let total = [neighbor_lists, inputs, search, flow, output]
+        .iter()
+        .fold(0u64, |a, &b| a.saturating_add(b));
+    MemoryEstimate {
+        total,
+        neighbor_lists,
+        max_entries_per_point,
+        inputs,
+        search,
+        flow,
+        output,
+    }
+}
+
+/// Where a memory budget comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BudgetSource {
+    /// `--max-memory`.
+    MaxMemory,
+    /// `MemAvailable` of `/proc/meminfo`.
+    MemAvailable,
+    /// The cgroup's `memory.max` less its `memory.current` (a container limit).
+    Cgroup,
+}
+
+impl std::fmt::Display for BudgetSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            BudgetSource::MaxMemory => "the --max-memory budget",
+            BudgetSource::MemAvailable => "the available memory (MemAvailable)",
+            BudgetSource::Cgroup => "the memory left under the cgroup limit",
+        })
+    }
+}
+
+/// A memory budget in bytes and where it comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Budget {
+    /// Bytes.
+    pub bytes: u64,
+    /// Its origin.
+    pub source: BudgetSource,
+}
+
+/// `MemAvailable` from the text of `/proc/meminfo`, in bytes.
+pub fn parse_meminfo(text: &str) -> Option<u64> {
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let mut fields = line["MemAvailable:".len()..].split_whitespace();
+    let value: u64 = fields.next()?.parse().ok()?;
+    let unit = match fields.next() {
+        Some("kB") | Some("KB") | Some("kb") => 1024,
+        None => 1,
+        Some(_) => return None,
+    };
+    value.checked_mul(unit)
+}
+
+/// The memory left under a cgroup v2 limit, from `memory.max` and `memory.current`;
+/// `None` when there is no limit (`max`) or the files do not parse.
+pub fn parse_cgroup(max: &str, current: &str) -> Option<u64> {
+    let max: u64 = max.trim().parse().ok()?;
+    let current: u64 = current.trim().parse().ok()?;
+    Some(max.saturating_sub(current))
+}
+
+/// The memory this process can use now: the smaller of `MemAvailable` and what the
+/// process's cgroup (v2) still allows; `None` where neither can be read (not Linux).
+pub fn available_memory() -> Option<Budget> {
+    let mem = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|t| parse_meminfo(&t))
+        .map(|bytes| Budget {
+            bytes,
+            source: BudgetSource::MemAvailable,
+        });
+    let cgroup = cgroup_dir().and_then(|dir| {
+        let max = std::fs::read_to_string(dir.join("memory.max")).ok()?;
+        let current = std::fs::read_to_string(dir.join("memory.current")).ok()?;
+        parse_cgroup(&max, &current).map(|bytes| Budget {
+            bytes,
+            source: BudgetSource::Cgroup,
+        })
+    });
+    match (mem, cgroup) {
+        (Some(a), Some(b)) => Some(if b.bytes < a.bytes { b } else { a }),
+        (a, b) => a.or(b),
+    }
+}
+
+/// The process's cgroup v2 folder (`0::/path` in `/proc/self/cgroup`).
+fn cgroup_dir() -> Option<std::path::PathBuf> {
+    let text = std::fs::read_to_string("/proc/self/cgroup").ok()?;
+    let rel = text.lines().find_map(|l| l.strip_prefix("0::"))?;
+    Some(std::path::Path::new("/sys/fs/cgroup").join(rel.trim_start_matches('/')))
+}
+
+/// Why a `--max-memory` value was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("expected a size such as 500M, 8G or 1.5T (K, M, G, T are powers of 1024; a plain number is bytes), got '{0}'")]
+pub struct SizeError(pub String);
+
+/// Parses a size: a non-negative number with an optional suffix `K`, `M`, `G`, `T`
+/// (powers of 1024; `KB`, `KiB`, lower case and a final `B` are accepted too).
+pub fn parse_size(text: &str) -> Result<u64, SizeError> {
+    let err = || SizeError(text.to_string());
+    let t = text.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (number, unit) = t.split_at(split);
+    let unit = unit.trim().to_ascii_uppercase();
+    let unit = unit
+        .strip_suffix("IB")
+        .or_else(|| unit.strip_suffix('B'))
+        .unwrap_or(&unit);
+    let scale: u64 = match unit {
+        "" => 1,
+        "K" => 1 << 10,
+        "M" => 1 << 20,
+        "G" => 1 << 30,
+        "T" => 1 << 40,
+        _ => return Err(err()),
+    };
+    if number.is_empty() || number.matches('.').count() > 1 {
+        return Err(err());
+    }
+    let value: f64 = number.parse().map_err(|_| err())?;
+    let bytes = value * scale as f64;
+    if !bytes.is_finite() || bytes < 1.0 || bytes >= u64::MAX as f64 {
+        return Err(err());
+    }
+    Ok(bytes.round() as u64)
+}
+
+/// A byte count for people: `1.50 GiB`, `512.0 MiB`, `900 B`.
+pub fn human(bytes: u64) -> String {
+    const UNITS: [&str; 5] = ["KiB", "MiB", "GiB", "TiB", "PiB"];
+    if bytes < 1024 {
+        return format!("{bytes} B");
+    }
+    let mut v = bytes as f64 / 1024.0;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < UNITS.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    format!("{v:.2} {}", UNITS[u])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(k_max: usize) -> Params {
+        let mut p = Params::default();
+        p.neighbors.k_max = k_max;
+        p
+    }
+
+    #[test]
+    fn estimate_adds_up_the_parts() {
+        let scans = [
+            ScanCounts {
+                points: 1000,
+                property_bytes: 5,
+                target: true,
+            },
+            ScanCounts {
+                points: 50,
+                property_bytes: 0,
+                target: false,
+            },
+        ];
+        let e = estimate(&scans, &params(96), true);
+        // Entries: up to 96 from scan 0, all 50 from scan 1, for each of 1000 targets.
+        assert_eq!(e.max_entries_per_point, 146);
+        assert_eq!(e.neighbor_lists, 2 * (1000 * 146 * 4 + 1000 * 2 * 8));
+        assert_eq!(e.inputs, 1000 * (48 + 5) + 50 * 48);
+        assert_eq!(e.search, 1050 * 64);
+        assert_eq!(
+            e.flow,
+            1000 * (FLOW_BYTES_PER_TARGET + OUTCOME_BYTES_PER_TARGET)
+        );
+        assert_eq!(e.output, 1000 * (OUTPUT_BYTES_PER_POINT + 5));
+        assert_eq!(
+            e.total,
+            e.neighbor_lists + e.inputs + e.search + e.flow + e.output
+        );
+        // Without a merged output the largest per-scan output counts (the same scan here).
+        assert_eq!(estimate(&scans, &params(96), false).output, e.output);
+        // Lower k_max, fewer entries.
+        assert_eq!(
+            estimate(&scans, &params(16), true).max_entries_per_point,
+            32
+        );
+    }
+
+    #[test]
+    fn estimate_grows_linearly_in_points_and_saturates() {
+        let one = |n| {
+            estimate(
+                &[ScanCounts {
+                    points: n,
+                    property_bytes: 0,
+                    target: true,
+                }],
+                &params(96),
+                true,
+            )
+            .total
+        };
+        assert_eq!(one(2000), 2 * one(1000));
+        let huge = [ScanCounts {
+            points: usize::MAX,
+            property_bytes: usize::MAX,
+            target: true,
+        }; 3];
+        assert_eq!(estimate(&huge, &params(4096), true).total, u64::MAX);
+    }
+
+    #[test]
+    fn sizes_parse_in_powers_of_1024() {
+        assert_eq!(parse_size("500M").unwrap(), 500 << 20);
+        assert_eq!(parse_size("8G").unwrap(), 8 << 30);
+        assert_eq!(parse_size("8g").unwrap(), 8 << 30);
+        assert_eq!(parse_size("8GiB").unwrap(), 8 << 30);
+        assert_eq!(parse_size("8 GB").unwrap(), 8 << 30);
+        assert_eq!(parse_size("1.5K").unwrap(), 1536);
+        assert_eq!(parse_size("4096").unwrap(), 4096);
+        assert_eq!(parse_size("1T").unwrap(), 1 << 40);
+        for bad in [
+            "", "G", "-1G", "0", "0.2", "1.2.3M", "12X", "1e3", "inf", "nanM",
+        ] {
+            assert!(parse_size(bad).is_err(), "{bad}");
+        }
+        assert!(parse_size("12X").unwrap_err().to_string().contains("'12X'"));
+    }
+
+    #[test]
+    fn meminfo_and_cgroup_parse() {
+        let text = "MemTotal:       24683612 kB\nMemFree:        20040676 kB\nMemAvailable:   23568776 kB\n";
+        assert_eq!(parse_meminfo(text), Some(23568776 * 1024));
+        assert_eq!(parse_meminfo("MemTotal: 5 kB\n"), None);
+        assert_eq!(parse_meminfo("MemAvailable: x kB\n"), None);
+        assert_eq!(parse_cgroup("1000\n", "250\n"), Some(750));
+        assert_eq!(parse_cgroup("max\n", "250\n"), None);
+        assert_eq!(parse_cgroup("100", "250"), Some(0));
+    }
+
+    #[test]
+    fn available_memory_is_positive_where_it_can_be_read() {
+        if let Some(b) = available_memory() {
+            assert!(b.bytes > 0, "{b:?}");
+        } else {
+            assert!(!cfg!(target_os = "linux") || !std::path::Path::new("/proc/meminfo").exists());
+        }
+    }
+
+    #[test]
+    fn human_sizes() {
+        assert_eq!(human(900), "900 B");
+        assert_eq!(human(1536), "1.50 KiB");
+        assert_eq!(human(3 << 30), "3.00 GiB");
+    }
+}
