@@ -51,7 +51,7 @@ pub enum JobError {
     },
     /// A scan has fewer points than `k_min`.
     #[error(
-        "{path}: scan '{scan}' has {points} usable points, fewer than neighbors.k_min = {k_min}"
+        "{path}: scan '{scan}' has {points} usable points, fewer than neighbors.k_min = {k_min}; leave the scan out of the job or lower neighbors.k_min"
     )]
     TooFewPoints {
         /// Scan name.
@@ -102,6 +102,20 @@ pub enum JobError {
         target_points: usize,
         /// The budget it exceeds.
         budget: Budget,
+    },
+    /// The job is larger than the pipeline's indices can address.
+    #[error("{what}")]
+    TooLarge {
+        /// Which limit, with the numbers.
+        what: String,
+    },
+    /// The computation produced a non-finite coordinate or normal (a bug); nothing written.
+    #[error("{count} non-finite output values (positions or normals) in target scan '{scan}'; nothing written (please report this)")]
+    NonFiniteResult {
+        /// The scan.
+        scan: String,
+        /// How many values.
+        count: usize,
     },
     /// An interruption (SIGINT, SIGTERM) arrived before the job's computation started;
     /// nothing was written.
@@ -509,6 +523,30 @@ pub fn check_memory(
     })
 }
 
+/// Refuses jobs whose point or scan counts exceed the pipeline's `u32` point and `u16`
+/// scan indices.
+pub fn check_size(scans: &[LoadedScan]) -> Result<(), JobError> {
+    if scans.len() > usize::from(u16::MAX) + 1 {
+        return Err(JobError::TooLarge {
+            what: format!(
+                "{} scans in one job; at most {} are supported",
+                scans.len(),
+                usize::from(u16::MAX) + 1
+            ),
+        });
+    }
+    let total: u64 = scans.iter().map(|s| s.world.len() as u64).sum();
+    if total > u64::from(u32::MAX) {
+        return Err(JobError::TooLarge {
+            what: format!(
+                "{total} points in one job; at most {} are supported",
+                u32::MAX
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// The largest absolute coordinate.
 fn max_abs(points: &[[f64; 3]]) -> f64 {
     points
@@ -574,23 +612,26 @@ pub fn run_job_with(
     let clock = Instant::now();
     let mut scans = load_scans(spec, &mut notes)?;
     let load_s = clock.elapsed().as_secs_f64();
+    check_size(&scans)?;
     let memory = check_memory(spec, &scans, options.max_memory)?;
     if cancelled() {
         return Err(JobError::Interrupted);
     }
 
     // Survey coordinates (1e5 to 1e7) with mm detail: compute relative to one
-    // job-wide origin, so the algorithm sees small numbers.
+    // job-wide origin, so the algorithm sees small numbers. The local position is
+    // R·p + (t − origin): the large world coordinate is never formed, so the points
+    // keep the precision they have in their own sensor frame.
     let origin = local_origin(&scans);
     let o = Vector3::from(origin);
-    for s in &mut scans {
-        for p in &mut s.world {
-            for k in 0..3 {
-                p[k] -= origin[k];
-            }
+    let sensors: Vec<Vector3<f64>> = scans.iter().map(|s| s.pose.translation - o).collect();
+    for (s, t) in scans.iter_mut().zip(&sensors) {
+        let r = s.pose.rotation;
+        for (w, p) in s.world.iter_mut().zip(&s.cloud.positions) {
+            let q = r * Vector3::from(*p) + t;
+            *w = [q.x, q.y, q.z];
         }
     }
-    let sensors: Vec<Vector3<f64>> = scans.iter().map(|s| s.pose.translation - o).collect();
     let inputs: Vec<ScanInput<'_>> = scans
         .iter()
         .zip(&sensors)
@@ -604,6 +645,20 @@ pub fn run_job_with(
         .collect();
     let outcome = pipeline::denoise(&inputs, &spec.targets, &spec.params, observer)?;
     let sigma = outcome.report.sigma;
+    for (k, &t) in spec.targets.iter().enumerate() {
+        let count = outcome.positions[k]
+            .iter()
+            .chain(&outcome.normals[k])
+            .flatten()
+            .filter(|v| !v.is_finite())
+            .count();
+        if count > 0 {
+            return Err(JobError::NonFiniteResult {
+                scan: scans[t].name.clone(),
+                count,
+            });
+        }
+    }
 
     observer.phase("writing outputs");
     let clock = Instant::now();
@@ -619,13 +674,16 @@ pub fn run_job_with(
         };
         let s = &scans[t];
         let rt = s.pose.rotation.transpose();
-        // Sensor frame: Rᵀ (p_world − t) = Rᵀ (p_local − (t − origin)).
-        let t_local = sensors[t];
+        // Sensor frame: the input position plus the displacement turned back,
+        // p + Rᵀ (q − p_world), so the input's own precision is kept (an unmoved
+        // point comes back bit for bit, even at survey coordinates).
         let positions: Vec<[f64; 3]> = outcome.positions[k]
             .iter()
-            .map(|p| {
-                let q = rt * (Vector3::from(*p) - t_local);
-                [q.x, q.y, q.z]
+            .zip(&s.world)
+            .zip(&s.cloud.positions)
+            .map(|((q, w), p)| {
+                let d = rt * (Vector3::from(*q) - Vector3::from(*w));
+                [p[0] + d.x, p[1] + d.y, p[2] + d.z]
             })
             .collect();
         let normals: Vec<[f64; 3]> = outcome.normals[k]

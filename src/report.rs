@@ -171,6 +171,13 @@ impl RunReport {
                             r.target_points,
                             last.mean_channels,
                         );
+                        if last.degenerate_normal > 0 || last.non_finite > 0 {
+                            let _ = writeln!(
+                                s,
+                                "  held in place: {} points without a defined normal (collinear, coincident or isolated neighbours), {} with a non-finite update",
+                                last.degenerate_normal, last.non_finite
+                            );
+                        }
                     }
                     for o in &r.outputs {
                         let _ = writeln!(s, "  wrote {}", o.display());
