@@ -91,8 +91,9 @@ pub enum JobError {
         /// Outputs of this job already replaced when a later rename failed.
         replaced: Vec<PathBuf>,
     },
-    /// The job's estimated memory exceeds the budget.
-    #[error("needs an estimated {} of memory ({} target points, up to {} neighbour-list entries each), more than {} of {}; lower neighbors.k_max, split the job, or set the budget with --max-memory", resources::human(*needed), target_points, estimate.max_entries_per_point, budget.source, resources::human(budget.bytes))]
+    /// The job's estimated memory exceeds the budget: with `--max-memory` its upper
+    /// bound, against the available memory its floor (`MemoryEstimate::minimum`).
+    #[error("{}", memory_message(estimate, *needed, *target_points, budget))]
     Memory {
         /// The estimate.
         estimate: MemoryEstimate,
@@ -417,16 +418,37 @@ pub struct RunOptions<'a> {
 }
 
 /// The memory check made before the computation.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Serialize)]
 pub struct MemoryCheck {
-    /// The estimate (an upper bound for the neighbour lists).
+    /// The estimate (bounds; see [`resources`]).
     pub estimate: MemoryEstimate,
     /// What it was compared with; `None` when no budget was given and the available
-    /// memory cannot be read.
+    /// memory cannot be read (then nothing is checked).
     pub budget: Option<Budget>,
-    /// Bytes compared with the budget: the whole estimate for `--max-memory`, the
-    /// estimate less the scans already read for the available memory.
+    /// Bytes compared with the budget: with `--max-memory` the upper bound of the
+    /// estimate; against the available memory its floor less the scans already
+    /// read (which the available memory no longer counts).
     pub needed: u64,
+}
+
+fn memory_message(e: &MemoryEstimate, needed: u64, targets: usize, budget: &Budget) -> String {
+    if budget.source == BudgetSource::MaxMemory {
+        format!(
+            "needs up to {} of memory ({targets} target points, up to {} neighbour-list entries each: k_max per scan), more than {} of {}; lower neighbors.k_max, split the job, or raise --max-memory",
+            resources::human(needed),
+            e.max_entries_per_point,
+            budget.source,
+            resources::human(budget.bytes)
+        )
+    } else {
+        format!(
+            "needs about {} of memory even at the least ({targets} target points, about {} neighbour-list entries each), more than {} of {}; split the job or free memory (--max-memory sets the budget explicitly)",
+            resources::human(needed),
+            e.min_entries_per_point,
+            budget.source,
+            resources::human(budget.bytes)
+        )
+    }
 }
 
 /// A coordinate written as f32 may be rounded by at most this fraction of σ; beyond it
@@ -499,13 +521,7 @@ pub fn check_memory(
         }),
         None => resources::available_memory(),
     };
-    let needed = match budget {
-        // The scans are already in memory, so the available memory no longer counts them.
-        Some(b) if b.source != BudgetSource::MaxMemory => {
-            estimate.total.saturating_sub(estimate.inputs)
-        }
-        _ => estimate.total,
-    };
+    let needed = budget.map_or(estimate.total, |b| resources::needed(&estimate, &b));
     if let Some(b) = budget {
         if needed > b.bytes {
             return Err(JobError::Memory {
@@ -614,6 +630,20 @@ pub fn run_job_with(
     let load_s = clock.elapsed().as_secs_f64();
     check_size(&scans)?;
     let memory = check_memory(spec, &scans, options.max_memory)?;
+    if let Some(b) = memory
+        .budget
+        .filter(|b| b.source != BudgetSource::MaxMemory)
+    {
+        let upper = memory.estimate.total.saturating_sub(memory.estimate.inputs);
+        if upper > b.bytes {
+            notes.push(format!(
+                "memory: this job may need up to {} (if every scan gave k_max neighbours to every point), more than {} of {}",
+                resources::human(upper),
+                b.source,
+                resources::human(b.bytes)
+            ));
+        }
+    }
     if cancelled() {
         return Err(JobError::Interrupted);
     }
@@ -948,5 +978,76 @@ fn select_rows(cloud: &PlyCloud, keep: &[usize]) -> PlyCloud {
         ignored: cloud.ignored.clone(),
         encoding: cloud.encoding,
         faces: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn memory_errors_say_which_bound_and_budget() {
+        let e = resources::estimate(
+            &[ScanCounts {
+                points: 1000,
+                property_bytes: 0,
+                target: true,
+            }],
+            &crate::params::Params::default(),
+            true,
+        );
+        let err = |source| JobError::Memory {
+            estimate: e,
+            needed: 5 << 20,
+            target_points: 1000,
+            budget: Budget {
+                bytes: 1 << 20,
+                source,
+            },
+        };
+        let m = err(BudgetSource::MaxMemory).to_string();
+        assert!(m.contains("needs up to 5.00 MiB"), "{m}");
+        assert!(m.contains("the --max-memory budget of 1.00 MiB"), "{m}");
+        assert!(m.contains("96 neighbour-list entries"), "{m}");
+        let m = err(BudgetSource::MemAvailable).to_string();
+        assert!(
+            m.contains("needs about 5.00 MiB of memory even at the least"),
+            "{m}"
+        );
+        assert!(
+            m.contains("the available memory (MemAvailable) of 1.00 MiB"),
+            "{m}"
+        );
+        assert!(m.contains("16 neighbour-list entries"), "{m}");
+    }
+
+    #[test]
+    fn f32_rounding_is_half_the_float_spacing() {
+        assert_eq!(f32_rounding(1.0), f32::EPSILON as f64 / 2.0);
+        // At survey coordinates a float is 0.5 apart.
+        assert_eq!(f32_rounding(5e6), 0.25);
+        assert!(f32_rounding(1e39).is_infinite());
+    }
+
+    #[test]
+    fn fingerprints_follow_the_spec_and_the_encoding() {
+        let spec = JobSpec {
+            name: "j".into(),
+            scans: Vec::new(),
+            targets: Vec::new(),
+            output: crate::io::config::OutputSpec {
+                merged: Some(PathBuf::from("/tmp/x.ply")),
+                per_scan_dir: None,
+                ascii: false,
+            },
+            params: crate::params::Params::default(),
+        };
+        let a = fingerprint(&spec, false);
+        assert_eq!(a, fingerprint(&spec, false));
+        assert_eq!(a.len(), 16);
+        assert_ne!(a, fingerprint(&spec, true));
+        let mut other = spec.clone();
+        other.params.flow.iterations += 1;
+        assert_ne!(a, fingerprint(&other, false));
     }
 }

@@ -1,13 +1,15 @@
 //! Resource limits: a memory estimate per job before it runs, the memory available to
 //! the process, and `--max-memory` sizes.
 //!
-//! The estimate is a pure function of the job's point counts and parameters. It is an
-//! upper bound for the largest part, the neighbour lists: the pipeline stores, per target
-//! point and scan, at most `min(k_max, points in that scan)` neighbour indices (`u32`, in
-//! CSR form with one `u64` offset per point and scan, `neighborhood::NeighborLists`), and
-//! while the per-chunk lists are concatenated both copies exist. In practice a scan
-//! contributes `k_c` (Eq. 9) neighbours where it overlaps the point and none where it
-//! does not, so real jobs stay well below the bound (see `docs/hardening.md`).
+//! The estimate is a pure function of the job's point counts and parameters, made before
+//! the neighbour search, so the neighbour lists (the largest part) are only known within
+//! bounds: the pipeline stores, per target point and scan, `k_c` (Eq. 9) neighbour indices
+//! where the scan overlaps the point and fewer or none where it does not (`u32`, in CSR
+//! form with one `u64` offset per point and scan, `neighborhood::NeighborLists`), so
+//! `Σ_c min(k_max, points in scan c)` entries per target point at most, and about
+//! `k_min` (the point's own scan; the others may not overlap) at the least. The peak is the largest of
+//! three phases: the neighbour search (the per-chunk lists and their concatenation exist
+//! together), the iterations, and the writing (see `docs/hardening.md`).
 
 use serde::Serialize;
 
@@ -52,18 +54,29 @@ pub struct ScanCounts {
 /// The memory a job is expected to need at its peak, in bytes, by part.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct MemoryEstimate {
-    /// The sum of the parts.
+    /// Upper bound of the peak: every scan gives `min(k_max, its points)` neighbours to
+    /// every target point.
     pub total: u64,
-    /// Neighbour lists, at their upper bound.
+    /// The peak's floor: only the point's own scan gives neighbours, `k_min` of them.
+    /// About the least a job needs (points at scan borders or in sparse parts can have
+    /// fewer neighbours within R, so it is not a strict lower bound).
+    pub minimum: u64,
+    /// Neighbour lists (one copy), at their upper bound.
     pub neighbor_lists: u64,
+    /// Neighbour lists (one copy), at the floor.
+    pub neighbor_lists_min: u64,
     /// Upper bound on neighbour-list entries per target point (all scans together).
     pub max_entries_per_point: u64,
+    /// Neighbour-list entries per target point at the floor (`k_min`).
+    pub min_entries_per_point: u64,
     /// The scans as read and posed, with their vertex properties.
     pub inputs: u64,
     /// k-d trees and the pipeline's copy of the positions.
     pub search: u64,
-    /// Per-target-point state of the flow and its result.
+    /// Per-target-point state of the flow.
     pub flow: u64,
+    /// The result: positions, normals, flags of the target points.
+    pub outcome: u64,
     /// The largest output cloud while it is built.
     pub output: u64,
 }
@@ -95,15 +108,23 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
             );
         }
     }
-    let entries = targets.saturating_mul(max_entries_per_point);
+    let min_entries_per_point = if targets > 0 {
+        params.neighbors.k_min as u64
+    } else {
+        0
+    };
     let offsets = targets.saturating_mul(n_scans);
-    let neighbor_lists = LIST_COPIES.saturating_mul(
-        entries
+    let lists = |per_point: u64| {
+        targets
+            .saturating_mul(per_point)
             .saturating_mul(BYTES_PER_ENTRY)
-            .saturating_add(offsets.saturating_mul(BYTES_PER_OFFSET)),
-    );
+            .saturating_add(offsets.saturating_mul(BYTES_PER_OFFSET))
+    };
+    let neighbor_lists = lists(max_entries_per_point);
+    let neighbor_lists_min = lists(min_entries_per_point);
     let search = all_points.saturating_mul(SEARCH_BYTES_PER_POINT);
-    let flow = targets.saturating_mul(FLOW_BYTES_PER_TARGET + OUTCOME_BYTES_PER_TARGET);
+    let flow = targets.saturating_mul(FLOW_BYTES_PER_TARGET);
+    let outcome = targets.saturating_mul(OUTCOME_BYTES_PER_TARGET);
     let output = if merged {
         targets
             .saturating_mul(OUTPUT_BYTES_PER_POINT)
@@ -112,16 +133,24 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     } else {
         largest_scan_output
     };
-    let total = [neighbor_lists, inputs, search, flow, output]
-        .iter()
-        .fold(0u64, |a, &b| a.saturating_add(b));
+    let sum = |parts: &[u64]| parts.iter().fold(0u64, |a, &b| a.saturating_add(b));
+    let peak = |lists: u64| {
+        let searching = sum(&[inputs, search, LIST_COPIES.saturating_mul(lists)]);
+        let iterating = sum(&[inputs, search, lists, flow, outcome]);
+        let writing = sum(&[inputs, outcome, output]);
+        searching.max(iterating).max(writing)
+    };
     MemoryEstimate {
-        total,
+        total: peak(neighbor_lists),
+        minimum: peak(neighbor_lists_min),
         neighbor_lists,
+        neighbor_lists_min,
         max_entries_per_point,
+        min_entries_per_point,
         inputs,
         search,
         flow,
+        outcome,
         output,
     }
 }
@@ -155,6 +184,19 @@ pub struct Budget {
     pub bytes: u64,
     /// Its origin.
     pub source: BudgetSource,
+}
+
+/// The bytes of `estimate` compared with `budget`: with `--max-memory` the upper bound
+/// (the whole job must fit); against the memory available now the floor less the scans
+/// already read (which the available memory no longer counts), so only a job that
+/// cannot fit even at the least is refused.
+pub fn needed(estimate: &MemoryEstimate, budget: &Budget) -> u64 {
+    match budget.source {
+        BudgetSource::MaxMemory => estimate.total,
+        BudgetSource::MemAvailable | BudgetSource::Cgroup => {
+            estimate.minimum.saturating_sub(estimate.inputs)
+        }
+    }
 }
 
 /// `MemAvailable` from the text of `/proc/meminfo`, in bytes.
@@ -287,20 +329,25 @@ mod tests {
             },
         ];
         let e = estimate(&scans, &params(96), true);
-        // Entries: up to 96 from scan 0, all 50 from scan 1, for each of 1000 targets.
+        // Entries: up to 96 from scan 0, all 50 from scan 1, for each of 1000 targets;
+        // at least k_min = 16 from the point's own scan.
         assert_eq!(e.max_entries_per_point, 146);
-        assert_eq!(e.neighbor_lists, 2 * (1000 * 146 * 4 + 1000 * 2 * 8));
+        assert_eq!(e.min_entries_per_point, 16);
+        assert_eq!(e.neighbor_lists, 1000 * 146 * 4 + 1000 * 2 * 8);
+        assert_eq!(e.neighbor_lists_min, 1000 * 16 * 4 + 1000 * 2 * 8);
         assert_eq!(e.inputs, 1000 * (48 + 5) + 50 * 48);
         assert_eq!(e.search, 1050 * 64);
-        assert_eq!(
-            e.flow,
-            1000 * (FLOW_BYTES_PER_TARGET + OUTCOME_BYTES_PER_TARGET)
-        );
+        assert_eq!(e.flow, 1000 * FLOW_BYTES_PER_TARGET);
+        assert_eq!(e.outcome, 1000 * OUTCOME_BYTES_PER_TARGET);
         assert_eq!(e.output, 1000 * (OUTPUT_BYTES_PER_POINT + 5));
+        // The search phase (two copies of the lists) is the peak with the upper bound;
+        // at the floor the iterations are.
+        assert_eq!(e.total, e.inputs + e.search + 2 * e.neighbor_lists);
         assert_eq!(
-            e.total,
-            e.neighbor_lists + e.inputs + e.search + e.flow + e.output
+            e.minimum,
+            e.inputs + e.search + e.neighbor_lists_min + e.flow + e.outcome
         );
+        assert!(e.minimum < e.total);
         // Without a merged output the largest per-scan output counts (the same scan here).
         assert_eq!(estimate(&scans, &params(96), false).output, e.output);
         // Lower k_max, fewer entries.
@@ -308,6 +355,27 @@ mod tests {
             estimate(&scans, &params(16), true).max_entries_per_point,
             32
         );
+    }
+
+    #[test]
+    fn budgets_compare_the_bound_that_fits_their_meaning() {
+        let scans = [ScanCounts {
+            points: 10_000,
+            property_bytes: 0,
+            target: true,
+        }];
+        let e = estimate(&scans, &params(96), true);
+        let explicit = Budget {
+            bytes: 1,
+            source: BudgetSource::MaxMemory,
+        };
+        let available = Budget {
+            bytes: 1,
+            source: BudgetSource::MemAvailable,
+        };
+        assert_eq!(needed(&e, &explicit), e.total);
+        assert_eq!(needed(&e, &available), e.minimum - e.inputs);
+        assert!(needed(&e, &available) < needed(&e, &explicit));
     }
 
     #[test]

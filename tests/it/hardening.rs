@@ -861,8 +861,8 @@ fn a_job_over_the_memory_budget_fails_before_it_starts() {
     assert_eq!(o.status.code(), Some(1), "{err}");
     for f in [
         "job 'big'",
-        "needs an estimated",
-        "MiB",
+        "needs up to",
+        "MiB of memory",
         "--max-memory budget of 1.00 MiB",
         "k_max",
     ] {
@@ -897,7 +897,14 @@ fn a_job_over_the_memory_budget_fails_before_it_starts() {
     let used = r["jobs"][0]["report"]["denoise"]["neighbor_bytes"]
         .as_u64()
         .unwrap();
-    assert!(bound >= used, "estimate {bound} < actual {used}");
+    // The floor (k_min from the own scan) is about right: points at scan borders have
+    // fewer within R, so it may exceed the real lists a little.
+    let floor = m["estimate"]["neighbor_lists_min"].as_u64().unwrap();
+    assert!(used <= bound, "lists {used} above the bound {bound}");
+    assert!(
+        floor as f64 <= 1.1 * used as f64,
+        "floor {floor} far above the lists {used}"
+    );
 }
 
 // ---------------------------------------------------------------------------------------
