@@ -64,9 +64,10 @@ struct Common {
     /// Write ASCII PLY instead of binary little-endian.
     #[arg(long)]
     ascii: bool,
-    /// Memory budget per job, e.g. 500M, 8G (powers of 1024). A job whose estimate
-    /// (docs/hardening.md) exceeds it fails before it starts. Default: the memory
-    /// available when the job starts (Linux; no check elsewhere).
+    /// Memory budget per job, e.g. 500M, 8G (powers of 1024). A job whose estimated
+    /// memory (upper bound, docs/hardening.md) exceeds it fails before it starts.
+    /// Without it, a job fails only if it cannot fit in the available memory even at
+    /// the estimate's floor (Linux; no check elsewhere).
     #[arg(long, value_name = "SIZE", value_parser = parse_max_memory)]
     max_memory: Option<u64>,
 }
