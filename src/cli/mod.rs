@@ -21,6 +21,20 @@ use beltrami::report::{self, JobEntry, JobStatus, OutputFile, RunReport};
 use beltrami::resources;
 use beltrami::scanset::Pose;
 
+/// Writes a line to stderr, ignoring errors (a closed stderr must not panic the run).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
+/// Writes text to stderr as it is, ignoring errors.
+fn say_raw(text: &str) {
+    use std::io::Write as _;
+    let _ = std::io::stderr().write_all(text.as_bytes());
+}
+
 /// Denoise registered 3D scans of one object with the multi-scan patch-space Beltrami flow.
 ///
 /// Every registered scan is resampled onto each point's local-frame grid as its own
@@ -55,7 +69,8 @@ struct Common {
     /// Worker threads (default: all cores). Results are identical for any count.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
-    /// Write the run report as JSON to this file.
+    /// Write the run report as JSON to this file; rewritten when each job starts and ends,
+    /// so it always says which jobs have finished (what --skip-existing reads).
     #[arg(long, value_name = "FILE.json")]
     report: Option<PathBuf>,
     /// No progress bar and no summary on stderr (errors are still printed).
@@ -154,7 +169,7 @@ pub fn main() -> i32 {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            say!("error: {e:#}");
             2
         }
     }
@@ -222,19 +237,19 @@ fn install_interrupt_handler() {
         let n = SIGNALS.fetch_add(1, Ordering::SeqCst) + 1;
         CANCEL.store(true, Ordering::SeqCst);
         if n == 1 {
-            eprintln!(
+            say!(
                 "\nbeltrami: interrupted: finishing the current job, then stopping (no further job starts); interrupt again to stop at once and lose the current job"
             );
         } else {
             let removed = beltrami::io::atomic::abandon_all();
-            eprintln!(
+            say!(
                 "beltrami: stopped at once ({removed} temporary files removed); jobs finished before are complete"
             );
             std::process::exit(report::EXIT_INTERRUPTED);
         }
     });
     if let Err(e) = result {
-        eprintln!("warning: cannot handle interruptions (Ctrl-C stops at once): {e}");
+        say!("warning: cannot handle interruptions (Ctrl-C stops at once): {e}");
     }
 }
 
@@ -313,7 +328,7 @@ fn run_jobs(
                 }
                 Err(why) => {
                     if !common.quiet && prev.status != "not_run" {
-                        eprintln!("job '{}': running again: {why}", spec.name);
+                        say!("job '{}': running again: {why}", spec.name);
                     }
                 }
             }
@@ -345,7 +360,7 @@ fn run_jobs(
             },
             Err(e) => {
                 let msg = format!("{:#}", anyhow::Error::new(e));
-                eprintln!("error: job '{}': {msg}", spec.name);
+                say!("error: job '{}': {msg}", spec.name);
                 JobEntry {
                     error: Some(msg),
                     seconds,
@@ -362,7 +377,7 @@ fn run_jobs(
         write_json(path, &report, "report")?;
     }
     if !common.quiet {
-        eprint!("{}", report.summary());
+        say_raw(&report.summary());
     }
     Ok(report.exit_code())
 }
@@ -372,7 +387,7 @@ fn run_jobs(
 fn update_report(common: &Common, report: &RunReport) {
     if let Some(path) = &common.report {
         if let Err(e) = write_json(path, report, "report") {
-            eprintln!("warning: {e:#}");
+            say!("warning: {e:#}");
         }
     }
 }
