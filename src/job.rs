@@ -755,7 +755,6 @@ pub fn run_job_with(
         })?;
         outputs.push(path);
     }
-    // Per-scan outputs come first in `staged`, then the merged one; keep that order.
     let write_s = clock.elapsed().as_secs_f64();
 
     for (i, s) in scans.iter().enumerate() {

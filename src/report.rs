@@ -326,7 +326,9 @@ impl PreviousJob {
     /// and exactly the `outputs` it would write now, each still present with its
     /// recorded size; `Err` says why not.
     pub fn finished(&self, fingerprint: &str, outputs: &[PathBuf]) -> Result<(), String> {
-        if self.status != "succeeded" && self.status != "skipped" {
+        if self.status != JobStatus::Succeeded.as_str()
+            && self.status != JobStatus::Skipped.as_str()
+        {
             return Err(format!("its earlier status is '{}'", self.status));
         }
         if self.fingerprint.as_deref() != Some(fingerprint) {
@@ -399,5 +401,97 @@ mod tests {
                 "/a/y.ply: dropped 3 of 9 points"
             ]
         );
+    }
+
+    fn run(statuses: &[JobStatus], interrupted: bool) -> RunReport {
+        RunReport {
+            version: "0".into(),
+            config: None,
+            threads: 1,
+            interrupted,
+            finished: true,
+            jobs: statuses
+                .iter()
+                .enumerate()
+                .map(|(i, &s)| JobEntry::new(&format!("j{i}"), s))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn exit_codes_and_summary_counts() {
+        use JobStatus::*;
+        let r = run(&[Succeeded, Skipped], false);
+        assert_eq!(r.exit_code(), 0);
+        assert!(r
+            .summary()
+            .ends_with("1 of 2 jobs succeeded, 1 skipped (finished earlier)\n"));
+        let r = run(&[Succeeded, Failed], false);
+        assert_eq!(r.exit_code(), 1);
+        let r = run(&[Succeeded, Failed, Interrupted, NotRun], true);
+        assert_eq!(r.exit_code(), EXIT_INTERRUPTED);
+        let s = r.summary();
+        assert!(s.contains("job 'j2': INTERRUPTED before denoising"), "{s}");
+        assert!(s.contains("job 'j3': not run"), "{s}");
+        assert!(
+            s.contains("1 of 4 jobs succeeded, 1 failed, 1 interrupted, 1 not run (interrupted; rerun with --skip-existing to finish)"),
+            "{s}"
+        );
+        let json = serde_json::to_value(&r).unwrap();
+        let names: Vec<&str> = json["jobs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|j| j["status"].as_str().unwrap())
+            .collect();
+        assert_eq!(names, ["succeeded", "failed", "interrupted", "not_run"]);
+        for st in [Succeeded, Failed, Skipped, Interrupted, NotRun, Running] {
+            assert_eq!(serde_json::to_value(st).unwrap(), st.as_str());
+        }
+    }
+
+    #[test]
+    fn earlier_reports_decide_what_is_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("a.ply");
+        std::fs::write(&out, b"12345").unwrap();
+        let report = dir.path().join("r.json");
+        assert!(read_previous(&report).unwrap().is_empty());
+        let mut entry = JobEntry::new("a", JobStatus::Succeeded);
+        entry.fingerprint = Some("f".into());
+        entry.outputs = vec![OutputFile::of(&out).unwrap()];
+        let mut failed = JobEntry::new("b", JobStatus::Failed);
+        failed.fingerprint = Some("f".into());
+        let mut r = run(&[], false);
+        r.jobs = vec![entry, failed];
+        std::fs::write(&report, serde_json::to_vec(&r).unwrap()).unwrap();
+        let prev = read_previous(&report).unwrap();
+        assert_eq!(prev.len(), 2);
+        let (a, b) = (&prev[0].1, &prev[1].1);
+        assert_eq!(a.finished("f", &[out.clone()]), Ok(()));
+        assert!(a
+            .finished("g", &[out.clone()])
+            .unwrap_err()
+            .contains("changed"));
+        assert!(a
+            .finished("f", &[])
+            .unwrap_err()
+            .contains("outputs changed"));
+        assert!(b.finished("f", &[]).unwrap_err().contains("'failed'"));
+        std::fs::write(&out, b"123").unwrap();
+        assert!(a
+            .finished("f", &[out.clone()])
+            .unwrap_err()
+            .contains("differs"));
+        std::fs::remove_file(&out).unwrap();
+        assert!(a
+            .finished("f", &[out.clone()])
+            .unwrap_err()
+            .contains("missing"));
+        std::fs::write(&report, b"[1, 2]").unwrap();
+        assert!(read_previous(&report)
+            .unwrap_err()
+            .to_string()
+            .contains("no `jobs` list"));
     }
 }
