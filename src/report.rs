@@ -468,9 +468,9 @@ mod tests {
         let prev = read_previous(&report).unwrap();
         assert_eq!(prev.len(), 2);
         let (a, b) = (&prev[0].1, &prev[1].1);
-        assert_eq!(a.finished("f", &[out.clone()]), Ok(()));
+        assert_eq!(a.finished("f", std::slice::from_ref(&out)), Ok(()));
         assert!(a
-            .finished("g", &[out.clone()])
+            .finished("g", std::slice::from_ref(&out))
             .unwrap_err()
             .contains("changed"));
         assert!(a
@@ -480,12 +480,12 @@ mod tests {
         assert!(b.finished("f", &[]).unwrap_err().contains("'failed'"));
         std::fs::write(&out, b"123").unwrap();
         assert!(a
-            .finished("f", &[out.clone()])
+            .finished("f", std::slice::from_ref(&out))
             .unwrap_err()
             .contains("differs"));
         std::fs::remove_file(&out).unwrap();
         assert!(a
-            .finished("f", &[out.clone()])
+            .finished("f", std::slice::from_ref(&out))
             .unwrap_err()
             .contains("missing"));
         std::fs::write(&report, b"[1, 2]").unwrap();
