@@ -133,16 +133,7 @@ fn triangulate_only(bencher: Bencher, n: usize) {
         .counter(divan::counter::ItemsCount::new(data.len()))
         .bench_local(|| {
             for (xs, ys, hs) in &data {
-                li.interpolate_nodes(
-                    xs,
-                    ys,
-                    hs,
-                    0.1,
-                    block.nb,
-                    &none,
-                    &mut values,
-                    &mut present,
-                );
+                li.interpolate_nodes(xs, ys, hs, 0.1, block.nb, &none, &mut values, &mut present);
             }
             black_box(values[block.centre()])
         });

@@ -7,17 +7,20 @@
 //! [`JobReport`].
 
 use std::path::{Component, Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::io::atomic::{self, Staged};
 use crate::io::config::JobSpec;
 use crate::io::ply::{
     self, Column, ColumnData, Encoding, PlyCloud, PlyError, ReadOptions, ScalarType,
 };
 use crate::params::NonFinitePolicy;
-use crate::pipeline::{self, DenoiseReport, Observer, ScanInput};
+use crate::pipeline::{self, DenoiseReport, IterationStats, Observer, ScanInput};
+use crate::resources::{self, Budget, BudgetSource, MemoryEstimate, ScanCounts};
 use crate::scanset::Pose;
 
 /// Why a job failed.
@@ -48,7 +51,7 @@ pub enum JobError {
     },
     /// A scan has fewer points than `k_min`.
     #[error(
-        "{path}: scan '{scan}' has {points} usable points, fewer than neighbors.k_min = {k_min}"
+        "{path}: scan '{scan}' has {points} usable points, fewer than neighbors.k_min = {k_min}; leave the scan out of the job or lower neighbors.k_min"
     )]
     TooFewPoints {
         /// Scan name.
@@ -78,9 +81,47 @@ pub enum JobError {
         /// The cause.
         source: std::io::Error,
     },
-    /// An output could not be written.
-    #[error(transparent)]
-    Write(Box<PlyError>),
+    /// An output could not be written (staged) or renamed into place.
+    #[error("{path}: cannot write output: {source}{}", replaced_note(.replaced))]
+    Output {
+        /// The output.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+        /// Outputs of this job already replaced when a later rename failed.
+        replaced: Vec<PathBuf>,
+    },
+    /// The job's estimated memory exceeds the budget: with `--max-memory` its upper
+    /// bound, against the available memory its floor (`MemoryEstimate::minimum`).
+    #[error("{}", memory_message(estimate, *needed, *target_points, budget))]
+    Memory {
+        /// The estimate.
+        estimate: MemoryEstimate,
+        /// Bytes compared with the budget (see [`MemoryCheck::needed`]).
+        needed: u64,
+        /// Target points.
+        target_points: usize,
+        /// The budget it exceeds.
+        budget: Budget,
+    },
+    /// The job is larger than the pipeline's indices can address.
+    #[error("{what}")]
+    TooLarge {
+        /// Which limit, with the numbers.
+        what: String,
+    },
+    /// The computation produced a non-finite coordinate or normal (a bug); nothing written.
+    #[error("{count} non-finite output values (positions or normals) in target scan '{scan}'; nothing written (please report this)")]
+    NonFiniteResult {
+        /// The scan.
+        scan: String,
+        /// How many values.
+        count: usize,
+    },
+    /// An interruption (SIGINT, SIGTERM) arrived before the job's computation finished;
+    /// nothing was written.
+    #[error("interrupted before the results were complete; nothing written")]
+    Interrupted,
     /// The algorithm refused the input.
     #[error(transparent)]
     Pipeline(#[from] pipeline::PipelineError),
@@ -122,6 +163,11 @@ pub struct JobReport {
     pub target_points: usize,
     /// The resolved parameters.
     pub params: crate::params::Params,
+    /// The job's local origin (world units), subtracted before and added back after
+    /// the computation.
+    pub origin: [f64; 3],
+    /// The memory estimate and the budget it was checked against.
+    pub memory: MemoryCheck,
     /// What the algorithm measured.
     pub denoise: DenoiseReport,
     /// Seconds spent reading inputs.
@@ -288,64 +334,416 @@ fn normalise(p: &Path) -> PathBuf {
     out
 }
 
-fn same_file(a: &Path, b: &Path) -> bool {
+/// Whether `a` and `b` name the same file: equal after making them absolute and
+/// resolving `.` and `..` lexically, equal after resolving symbolic links (where they
+/// exist), or, on Unix, the same inode (hard links).
+pub fn same_file(a: &Path, b: &Path) -> bool {
     if normalise(a) == normalise(b) {
         return true;
     }
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(x), Ok(y)) => x == y,
-        _ => false,
+    if let (Ok(x), Ok(y)) = (a.canonicalize(), b.canonicalize()) {
+        if x == y {
+            return true;
+        }
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        if let (Ok(x), Ok(y)) = (std::fs::metadata(a), std::fs::metadata(b)) {
+            return x.dev() == y.dev() && x.ino() == y.ino();
+        }
+    }
+    false
+}
+
+/// A fingerprint of everything that decides a job's outputs: the `beltrami` version,
+/// the job's resolved spec (scans, poses, weights, targets, outputs, parameters), the
+/// encoding, and each scan file's size and modification time. `--skip-existing` reruns
+/// a job whose fingerprint changed.
+pub fn fingerprint(spec: &JobSpec, ascii: bool) -> String {
+    let mut h = Fnv1a::default();
+    h.write(env!("CARGO_PKG_VERSION").as_bytes());
+    h.write(format!("{spec:?}").as_bytes());
+    h.write(&[u8::from(ascii || spec.output.ascii)]);
+    for s in &spec.scans {
+        match std::fs::metadata(&s.path) {
+            Ok(m) => {
+                h.write(&m.len().to_le_bytes());
+                let mtime = m
+                    .modified()
+                    .ok()
+                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                    .map_or(0, |d| d.as_nanos());
+                h.write(&mtime.to_le_bytes());
+            }
+            Err(_) => h.write(b"missing"),
+        }
+    }
+    format!("{:016x}", h.0)
+}
+
+/// 64-bit FNV-1a: stable across Rust versions and platforms (unlike `DefaultHasher`).
+struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Fnv1a(0xcbf2_9ce4_8422_2325)
     }
 }
 
-/// Reads, denoises and writes one job.
+impl Fnv1a {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= u64::from(b);
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+        // Separate fields, so ("ab", "c") and ("a", "bc") differ.
+        self.0 ^= 0xff;
+        self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+    }
+}
+
+/// How to run a job.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions<'a> {
+    /// Write ASCII PLY whatever the config says.
+    pub ascii: bool,
+    /// Memory budget in bytes (`--max-memory`). `None`: the memory available now
+    /// ([`resources::available_memory`]), where it can be read; no check elsewhere.
+    pub max_memory: Option<u64>,
+    /// Set (by a signal handler) to stop: checked before reading, before denoising and
+    /// throughout the computation (per work unit of each iteration); the job then fails
+    /// with [`JobError::Interrupted`] and writes nothing. Once the computation has
+    /// finished the job writes its outputs regardless.
+    pub cancel: Option<&'a AtomicBool>,
+}
+
+/// The memory check made before the computation.
+#[derive(Debug, Clone, Serialize)]
+pub struct MemoryCheck {
+    /// The estimate (bounds; see [`resources`]).
+    pub estimate: MemoryEstimate,
+    /// What it was compared with; `None` when no budget was given and the available
+    /// memory cannot be read (then nothing is checked).
+    pub budget: Option<Budget>,
+    /// Bytes compared with the budget: with `--max-memory` the upper bound of the
+    /// estimate; against the available memory its floor less the scans already
+    /// read (which the available memory no longer counts).
+    pub needed: u64,
+}
+
+fn memory_message(e: &MemoryEstimate, needed: u64, targets: usize, budget: &Budget) -> String {
+    if budget.source == BudgetSource::MaxMemory {
+        format!(
+            "needs up to {} of memory ({targets} target points, up to {} neighbour-list entries each: k_max per scan), more than {} of {}; lower neighbors.k_max, split the job, or raise --max-memory",
+            resources::human(needed),
+            e.max_entries_per_point,
+            budget.source,
+            resources::human(budget.bytes)
+        )
+    } else {
+        format!(
+            "needs about {} of memory even at the least ({targets} target points, about {} neighbour-list entries each), more than {} of {}; split the job or free memory (--max-memory sets the budget explicitly)",
+            resources::human(needed),
+            e.min_entries_per_point,
+            budget.source,
+            resources::human(budget.bytes)
+        )
+    }
+}
+
+/// A coordinate written as f32 may be rounded by at most this fraction of σ; beyond it
+/// the output is written with double coordinates.
+pub const F32_MAX_ROUNDING_SIGMAS: f64 = 0.01;
+
+/// Reads, denoises and writes one job, with default [`RunOptions`] (memory checked
+/// against the available memory, no interruption).
 pub fn run_job(
     spec: &JobSpec,
     ascii: bool,
     observer: &dyn Observer,
 ) -> Result<JobReport, JobError> {
+    run_job_with(
+        spec,
+        &RunOptions {
+            ascii,
+            ..RunOptions::default()
+        },
+        observer,
+    )
+}
+
+/// The per-job origin subtracted before the computation: the centre of the bounding box
+/// of all posed points, rounded to whole world units (so it is exact and the same for
+/// a set and its translation by whole units).
+pub fn local_origin(scans: &[LoadedScan]) -> [f64; 3] {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in scans.iter().flat_map(|s| s.world.iter()) {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let mut o = [0.0; 3];
+    for k in 0..3 {
+        if lo[k].is_finite() && hi[k].is_finite() {
+            o[k] = (lo[k] + (hi[k] - lo[k]) / 2.0).round();
+        }
+    }
+    o
+}
+
+/// Estimates the job's memory and compares it with the budget.
+pub fn check_memory(
+    spec: &JobSpec,
+    scans: &[LoadedScan],
+    max_memory: Option<u64>,
+) -> Result<MemoryCheck, JobError> {
+    let counts: Vec<ScanCounts> = scans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| ScanCounts {
+            points: s.world.len(),
+            property_bytes: s
+                .cloud
+                .columns
+                .iter()
+                .map(|c| c.data.scalar_type().size())
+                .sum(),
+            target: spec.targets.contains(&i),
+        })
+        .collect();
+    let estimate = resources::estimate(&counts, &spec.params, spec.output.merged.is_some());
+    let budget = match max_memory {
+        Some(bytes) => Some(Budget {
+            bytes,
+            source: BudgetSource::MaxMemory,
+        }),
+        None => resources::available_memory(),
+    };
+    let needed = budget.map_or(estimate.total, |b| resources::needed(&estimate, &b));
+    if let Some(b) = budget {
+        if needed > b.bytes {
+            return Err(JobError::Memory {
+                estimate,
+                needed,
+                target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
+                budget: b,
+            });
+        }
+    }
+    Ok(MemoryCheck {
+        estimate,
+        budget,
+        needed,
+    })
+}
+
+/// Refuses jobs whose point or scan counts exceed the pipeline's `u32` point and `u16`
+/// scan indices.
+pub fn check_size(scans: &[LoadedScan]) -> Result<(), JobError> {
+    if scans.len() > usize::from(u16::MAX) + 1 {
+        return Err(JobError::TooLarge {
+            what: format!(
+                "{} scans in one job; at most {} are supported",
+                scans.len(),
+                usize::from(u16::MAX) + 1
+            ),
+        });
+    }
+    let total: u64 = scans.iter().map(|s| s.world.len() as u64).sum();
+    if total > u64::from(u32::MAX) {
+        return Err(JobError::TooLarge {
+            what: format!(
+                "{total} points in one job; at most {} are supported",
+                u32::MAX
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The largest absolute coordinate.
+fn max_abs(points: &[[f64; 3]]) -> f64 {
+    points
+        .iter()
+        .flatten()
+        .filter(|v| v.is_finite())
+        .fold(0.0, |m: f64, v| m.max(v.abs()))
+}
+
+/// How far f32 may round a coordinate of magnitude up to `m`: half its spacing there.
+pub fn f32_rounding(m: f64) -> f64 {
+    let f = m as f32;
+    if !f.is_finite() {
+        return f64::INFINITY;
+    }
+    (f.next_up() as f64 - f as f64) / 2.0
+}
+
+/// The coordinate type of an output: double when any of its inputs is double, or when
+/// f32 would round its coordinates by more than [`F32_MAX_ROUNDING_SIGMAS`] · σ (then
+/// with a note).
+fn output_type(
+    input: ScalarType,
+    positions: &[[f64; 3]],
+    sigma: f64,
+    what: &str,
+    notes: &mut Vec<String>,
+) -> ScalarType {
+    if input == ScalarType::F64 {
+        return ScalarType::F64;
+    }
+    let m = max_abs(positions);
+    let r = f32_rounding(m);
+    if r > F32_MAX_ROUNDING_SIGMAS * sigma {
+        notes.push(format!(
+            "{what}: written with double coordinates although the input has float ones: float would round coordinates up to {m:.6e} by up to {r:.3e}, more than σ/100 ({:.3e})",
+            sigma * F32_MAX_ROUNDING_SIGMAS
+        ));
+        ScalarType::F64
+    } else {
+        ScalarType::F32
+    }
+}
+
+/// Forwards to the caller's observer and answers [`Observer::cancelled`] from the
+/// job's cancel flag, so an interruption also stops a computation under way.
+struct Cancellable<'a> {
+    inner: &'a dyn Observer,
+    cancel: Option<&'a AtomicBool>,
+}
+
+impl Observer for Cancellable<'_> {
+    fn phase(&self, name: &str) {
+        self.inner.phase(name);
+    }
+    fn progress(&self, done: u64, total: u64) {
+        self.inner.progress(done, total);
+    }
+    fn iteration(&self, stats: &IterationStats) {
+        self.inner.iteration(stats);
+    }
+    fn cancelled(&self) -> bool {
+        self.cancel.is_some_and(|c| c.load(Ordering::SeqCst)) || self.inner.cancelled()
+    }
+}
+
+/// Reads, denoises and writes one job.
+///
+/// Steps: check the outputs against the inputs; read and pose the scans; check the memory
+/// estimate; subtract the job's [`local_origin`] from every point and sensor; denoise;
+/// write every output to a temporary file first and rename them into place only when all
+/// are complete. Nothing is written when any step before the renames fails.
+pub fn run_job_with(
+    spec: &JobSpec,
+    options: &RunOptions<'_>,
+    observer: &dyn Observer,
+) -> Result<JobReport, JobError> {
+    let cancelled = || options.cancel.is_some_and(|c| c.load(Ordering::SeqCst));
     check_outputs(spec)?;
+    if cancelled() {
+        return Err(JobError::Interrupted);
+    }
     let mut notes = Vec::new();
     observer.phase("reading scans");
     let clock = Instant::now();
-    let scans = load_scans(spec, &mut notes)?;
+    let mut scans = load_scans(spec, &mut notes)?;
     let load_s = clock.elapsed().as_secs_f64();
+    check_size(&scans)?;
+    let memory = check_memory(spec, &scans, options.max_memory)?;
+    if let Some(b) = memory
+        .budget
+        .filter(|b| b.source != BudgetSource::MaxMemory)
+    {
+        let upper = memory.estimate.total.saturating_sub(memory.estimate.inputs);
+        if upper > b.bytes {
+            notes.push(format!(
+                "memory: this job may need up to {} (if every scan gave k_max neighbours to every point), more than {} of {}",
+                resources::human(upper),
+                b.source,
+                resources::human(b.bytes)
+            ));
+        }
+    }
+    if cancelled() {
+        return Err(JobError::Interrupted);
+    }
 
+    // Survey coordinates (1e5 to 1e7) with mm detail: compute relative to one
+    // job-wide origin, so the algorithm sees small numbers. The local position is
+    // R·p + (t − origin): the large world coordinate is never formed, so the points
+    // keep the precision they have in their own sensor frame.
+    let origin = local_origin(&scans);
+    let o = Vector3::from(origin);
+    let sensors: Vec<Vector3<f64>> = scans.iter().map(|s| s.pose.translation - o).collect();
+    for (s, t) in scans.iter_mut().zip(&sensors) {
+        let r = s.pose.rotation;
+        for (w, p) in s.world.iter_mut().zip(&s.cloud.positions) {
+            let q = r * Vector3::from(*p) + t;
+            *w = [q.x, q.y, q.z];
+        }
+    }
     let inputs: Vec<ScanInput<'_>> = scans
         .iter()
-        .map(|s| ScanInput {
+        .zip(&sensors)
+        .map(|(s, t)| ScanInput {
             name: &s.name,
             points: &s.world,
-            sensor: [
-                s.pose.translation.x,
-                s.pose.translation.y,
-                s.pose.translation.z,
-            ],
+            sensor: [t.x, t.y, t.z],
             weight: s.weight,
             sigma: s.sigma,
         })
         .collect();
-    let outcome = pipeline::denoise(&inputs, &spec.targets, &spec.params, observer)?;
+    let watch = Cancellable {
+        inner: observer,
+        cancel: options.cancel,
+    };
+    let outcome = match pipeline::denoise(&inputs, &spec.targets, &spec.params, &watch) {
+        Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
+        other => other?,
+    };
+    let sigma = outcome.report.sigma;
+    for (k, &t) in spec.targets.iter().enumerate() {
+        let count = outcome.positions[k]
+            .iter()
+            .chain(&outcome.normals[k])
+            .flatten()
+            .filter(|v| !v.is_finite())
+            .count();
+        if count > 0 {
+            return Err(JobError::NonFiniteResult {
+                scan: scans[t].name.clone(),
+                count,
+            });
+        }
+    }
 
     observer.phase("writing outputs");
     let clock = Instant::now();
-    let encoding = if ascii || spec.output.ascii {
+    let encoding = if options.ascii || spec.output.ascii {
         Encoding::Ascii
     } else {
         Encoding::BinaryLittleEndian
     };
-    let mut outputs = Vec::new();
+    let mut staged: Vec<Staged> = Vec::new();
     for (k, &t) in spec.targets.iter().enumerate() {
         let Some(path) = spec.output.per_scan_path(&scans[t].name) else {
             continue;
         };
         let s = &scans[t];
         let rt = s.pose.rotation.transpose();
+        // Sensor frame: the input position plus the displacement turned back,
+        // p + Rᵀ (q − p_world), so the input's own precision is kept (an unmoved
+        // point comes back bit for bit, even at survey coordinates).
         let positions: Vec<[f64; 3]> = outcome.positions[k]
             .iter()
-            .map(|p| {
-                let q = s.pose.apply_inverse(&Vector3::from(*p));
-                [q.x, q.y, q.z]
+            .zip(&s.world)
+            .zip(&s.cloud.positions)
+            .map(|((q, w), p)| {
+                let d = rt * (Vector3::from(*q) - Vector3::from(*w));
+                [p[0] + d.x, p[1] + d.y, p[2] + d.z]
             })
             .collect();
         let normals: Vec<[f64; 3]> = outcome.normals[k]
@@ -355,23 +753,53 @@ pub fn run_job(
                 [q.x, q.y, q.z]
             })
             .collect();
+        let position_type = output_type(
+            s.cloud.position_type,
+            &positions,
+            sigma,
+            &path.display().to_string(),
+            &mut notes,
+        );
         let cloud = with_results(
             &s.cloud,
-            s.cloud.position_type,
+            position_type,
             positions,
             &normals,
             &outcome.unstable[k],
             None,
         );
-        write(&path, &cloud, encoding)?;
-        outputs.push(path);
+        staged.push(stage_output(&path, &cloud, encoding)?);
     }
     if let Some(path) = &spec.output.merged {
-        let cloud = merged_cloud(&scans, &spec.targets, &outcome, &mut notes);
-        write(path, &cloud, encoding)?;
-        outputs.push(path.clone());
+        let cloud = merged_cloud(&scans, &spec.targets, &outcome, origin, &mut notes);
+        staged.push(stage_output(path, &cloud, encoding)?);
+    }
+    let mut outputs: Vec<PathBuf> = Vec::new();
+    for file in staged.drain(..) {
+        let path = file.destination().to_path_buf();
+        // The remaining staged files are dropped (and removed) on an error.
+        file.commit().map_err(|source| JobError::Output {
+            path: path.clone(),
+            source,
+            replaced: outputs.clone(),
+        })?;
+        outputs.push(path);
     }
     let write_s = clock.elapsed().as_secs_f64();
+
+    for (i, s) in scans.iter().enumerate() {
+        if s.cloud.position_type == ScalarType::F32 {
+            let r = f32_rounding(max_abs(&s.cloud.positions));
+            if r > F32_MAX_ROUNDING_SIGMAS * sigma {
+                notes.push(format!(
+                    "{}: scan {i} has float coordinates up to {:.6e}, stored to within {r:.3e}, coarser than σ/100 ({:.3e}); its input detail is limited by that",
+                    s.path.display(),
+                    max_abs(&s.cloud.positions),
+                    sigma * F32_MAX_ROUNDING_SIGMAS
+                ));
+            }
+        }
+    }
 
     let report = &outcome.report;
     let scan_reports = scans
@@ -397,6 +825,8 @@ pub fn run_job(
         targets: spec.targets.clone(),
         target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
         params: spec.params,
+        origin,
+        memory,
         denoise: outcome.report,
         load_s,
         write_s,
@@ -405,14 +835,33 @@ pub fn run_job(
     })
 }
 
-fn write(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<(), JobError> {
+/// Creates the output's folder and writes the cloud to a fsynced temporary beside it.
+fn stage_output(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<Staged, JobError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| JobError::OutputDir {
             path: dir.to_path_buf(),
             source,
         })?;
     }
-    ply::write_ply(path, cloud, encoding).map_err(|e| JobError::Write(Box::new(e)))
+    atomic::stage(path, |w| ply::write_ply_to(&mut *w, cloud, encoding)).map_err(|source| {
+        JobError::Output {
+            path: path.to_path_buf(),
+            source,
+            replaced: Vec::new(),
+        }
+    })
+}
+
+fn replaced_note(replaced: &[PathBuf]) -> String {
+    if replaced.is_empty() {
+        String::new()
+    } else {
+        let list: Vec<String> = replaced.iter().map(|p| p.display().to_string()).collect();
+        format!(
+            " (outputs already replaced by this job: {})",
+            list.join(", ")
+        )
+    }
 }
 
 /// Names the outputs define themselves; input columns of these names are replaced.
@@ -464,10 +913,17 @@ fn merged_cloud(
     scans: &[LoadedScan],
     targets: &[usize],
     outcome: &pipeline::Outcome,
+    origin: [f64; 3],
     notes: &mut Vec<String>,
 ) -> PlyCloud {
     let first = &scans[targets[0]].cloud;
-    let position_type = if targets
+    let positions: Vec<[f64; 3]> = outcome
+        .positions
+        .iter()
+        .flatten()
+        .map(|p| [p[0] + origin[0], p[1] + origin[1], p[2] + origin[2]])
+        .collect();
+    let input_type = if targets
         .iter()
         .any(|&t| scans[t].cloud.position_type == ScalarType::F64)
     {
@@ -475,6 +931,13 @@ fn merged_cloud(
     } else {
         ScalarType::F32
     };
+    let position_type = output_type(
+        input_type,
+        &positions,
+        outcome.report.sigma,
+        "merged output",
+        notes,
+    );
     let mut columns = Vec::new();
     for col in first
         .columns
@@ -504,7 +967,6 @@ fn merged_cloud(
             ));
         }
     }
-    let positions: Vec<[f64; 3]> = outcome.positions.iter().flatten().copied().collect();
     let normals: Vec<[f64; 3]> = outcome.normals.iter().flatten().copied().collect();
     let scan_index: Vec<u16> = targets
         .iter()
@@ -545,5 +1007,76 @@ fn select_rows(cloud: &PlyCloud, keep: &[usize]) -> PlyCloud {
         ignored: cloud.ignored.clone(),
         encoding: cloud.encoding,
         faces: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn memory_errors_say_which_bound_and_budget() {
+        let e = resources::estimate(
+            &[ScanCounts {
+                points: 1000,
+                property_bytes: 0,
+                target: true,
+            }],
+            &crate::params::Params::default(),
+            true,
+        );
+        let err = |source| JobError::Memory {
+            estimate: e,
+            needed: 5 << 20,
+            target_points: 1000,
+            budget: Budget {
+                bytes: 1 << 20,
+                source,
+            },
+        };
+        let m = err(BudgetSource::MaxMemory).to_string();
+        assert!(m.contains("needs up to 5.00 MiB"), "{m}");
+        assert!(m.contains("the --max-memory budget of 1.00 MiB"), "{m}");
+        assert!(m.contains("96 neighbour-list entries"), "{m}");
+        let m = err(BudgetSource::MemAvailable).to_string();
+        assert!(
+            m.contains("needs about 5.00 MiB of memory even at the least"),
+            "{m}"
+        );
+        assert!(
+            m.contains("the available memory (MemAvailable) of 1.00 MiB"),
+            "{m}"
+        );
+        assert!(m.contains("16 neighbour-list entries"), "{m}");
+    }
+
+    #[test]
+    fn f32_rounding_is_half_the_float_spacing() {
+        assert_eq!(f32_rounding(1.0), f32::EPSILON as f64 / 2.0);
+        // At survey coordinates a float is 0.5 apart.
+        assert_eq!(f32_rounding(5e6), 0.25);
+        assert!(f32_rounding(1e39).is_infinite());
+    }
+
+    #[test]
+    fn fingerprints_follow_the_spec_and_the_encoding() {
+        let spec = JobSpec {
+            name: "j".into(),
+            scans: Vec::new(),
+            targets: Vec::new(),
+            output: crate::io::config::OutputSpec {
+                merged: Some(PathBuf::from("/tmp/x.ply")),
+                per_scan_dir: None,
+                ascii: false,
+            },
+            params: crate::params::Params::default(),
+        };
+        let a = fingerprint(&spec, false);
+        assert_eq!(a, fingerprint(&spec, false));
+        assert_eq!(a.len(), 16);
+        assert_ne!(a, fingerprint(&spec, true));
+        let mut other = spec.clone();
+        other.params.flow.iterations += 1;
+        assert_ne!(a, fingerprint(&other, false));
     }
 }

@@ -53,6 +53,11 @@ pub trait Observer: Sync {
     fn progress(&self, _done: u64, _total: u64) {}
     /// An iteration finished.
     fn iteration(&self, _stats: &IterationStats) {}
+    /// Whether to stop: polled between phases and per work unit of the iterations;
+    /// `denoise` then returns [`PipelineError::Cancelled`].
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// An observer that ignores everything.
@@ -84,6 +89,9 @@ pub enum PipelineError {
         /// The cause.
         source: IndexError,
     },
+    /// The observer asked to stop ([`Observer::cancelled`]).
+    #[error("cancelled")]
+    Cancelled,
     /// `noise_sigma: auto` found no neighbourhood to estimate from.
     #[error("could not estimate noise_sigma: no neighbourhood admitted a fit; give noise_sigma explicitly")]
     SigmaEstimate,
@@ -212,6 +220,9 @@ fn setup(
         })
         .collect::<Result<_, _>>()?;
     timings.trees_s = clock.elapsed().as_secs_f64();
+    if observer.cancelled() {
+        return Err(PipelineError::Cancelled);
+    }
 
     let clock = Instant::now();
     let (sigma, sigma_per_scan) = match params.noise_sigma {
@@ -249,9 +260,15 @@ fn setup(
         .iter()
         .flat_map(|s| s.points.iter().copied())
         .collect();
+    if observer.cancelled() {
+        return Err(PipelineError::Cancelled);
+    }
     let lists = build_lists(&all, &indexes, &offsets, &target_points, &scales);
     drop(indexes);
     timings.neighbors_s = clock.elapsed().as_secs_f64();
+    if observer.cancelled() {
+        return Err(PipelineError::Cancelled);
+    }
     Ok(Setup {
         sigma,
         sigma_per_scan,
@@ -286,6 +303,9 @@ pub fn denoise(
     let clock = Instant::now();
     let flow = Flow::new(scans, params, &scales, sigma, &sigma_per_scan);
     let run = flow.run(all, &target_points, &lists, observer);
+    if run.cancelled {
+        return Err(PipelineError::Cancelled);
+    }
     let flow_weights = flow.weights.clone();
     timings.iterations_s = clock.elapsed().as_secs_f64();
 
@@ -520,6 +540,8 @@ struct RunResult {
     planarity: Vec<f64>,
     stats: Vec<IterationStats>,
     stopped_early: bool,
+    /// The observer asked to stop; the other fields are incomplete.
+    cancelled: bool,
 }
 
 /// What happened to one point in one iteration.
@@ -661,6 +683,9 @@ impl Flow {
                 .map_init(
                     || Scratch::new(channels, &self.block),
                     |scratch, (ci, chunk)| {
+                        if observer.cancelled() {
+                            return Vec::new();
+                        }
                         let out: Vec<PointResult> = chunk
                             .iter()
                             .enumerate()
@@ -689,6 +714,16 @@ impl Flow {
                 .collect::<Vec<_>>()
                 .into_iter()
                 .for_each(|v| results.extend(v));
+            if observer.cancelled() || results.len() != target_points.len() {
+                return RunResult {
+                    positions,
+                    normals,
+                    planarity,
+                    stats,
+                    stopped_early,
+                    cancelled: true,
+                };
+            }
             let mut s = IterationStats {
                 iteration: it + 1,
                 ..Default::default()
@@ -735,6 +770,7 @@ impl Flow {
             planarity,
             stats,
             stopped_early,
+            cancelled: false,
         }
     }
 
