@@ -5,7 +5,7 @@
 
 use beltrami::beltrami::{Block, Channel, Metric};
 use beltrami::grid::delaunay::LinearInterpolator;
-use beltrami::params::{NoiseSigma, Params};
+use beltrami::params::{NoiseSigma, NormalMethod, Params};
 use beltrami::pipeline::{KernelBench, ScanInput};
 use beltrami::synthetic::{ring_sensors, scan, Rng, Shape};
 use divan::{black_box, Bencher};
@@ -18,6 +18,10 @@ fn main() {
 const POINTS: usize = 256;
 
 fn kernel(channels: usize) -> KernelBench {
+    kernel_with(channels, NormalMethod::Pca)
+}
+
+fn kernel_with(channels: usize, normals: NormalMethod) -> KernelBench {
     let shape = Shape::Sphere {
         centre: [0.0; 3],
         radius: 1.0,
@@ -42,6 +46,7 @@ fn kernel(channels: usize) -> KernelBench {
         .collect();
     let mut params = Params::default();
     params.noise_sigma = NoiseSigma::Given(sigma);
+    params.normals.method = normals;
     KernelBench::new(&inputs, &[0], &params).expect("kernel set-up")
 }
 
@@ -49,6 +54,22 @@ fn kernel(channels: usize) -> KernelBench {
 #[divan::bench(args = [1, 4, 10], sample_count = 40)]
 fn point_update(bencher: Bencher, channels: usize) {
     let mut k = kernel(channels);
+    let step = (k.len() / POINTS).max(1);
+    bencher
+        .counter(divan::counter::ItemsCount::new(POINTS))
+        .bench_local(|| {
+            let mut acc = 0.0;
+            for i in 0..POINTS {
+                acc += k.update((i * step) % k.len())[0];
+            }
+            black_box(acc)
+        });
+}
+
+/// The same with `normals.method: robust` (the forward search of `normals`).
+#[divan::bench(args = [1, 4, 10], sample_count = 40)]
+fn point_update_robust(bencher: Bencher, channels: usize) {
+    let mut k = kernel_with(channels, NormalMethod::Robust);
     let step = (k.len() / POINTS).max(1);
     bencher
         .counter(divan::counter::ItemsCount::new(POINTS))

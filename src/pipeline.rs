@@ -865,6 +865,12 @@ impl Flow {
             s.xs.clear();
             s.ys.clear();
             s.hs.clear();
+            let mut bbox = [
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            ];
             for &j in list {
                 let kept = !filter || s.keep[union_pos] || j as usize == g;
                 union_pos += 1;
@@ -875,9 +881,28 @@ impl Flow {
                 s.xs.push(x);
                 s.ys.push(y);
                 s.hs.push(h);
+                bbox = [
+                    bbox[0].min(x),
+                    bbox[1].max(x),
+                    bbox[2].min(y),
+                    bbox[3].max(y),
+                ];
             }
             s.count[c] = s.xs.len();
             if s.xs.is_empty() {
+                continue;
+            }
+            // Another scan whose samples' bounding box misses a centre-stencil node cannot
+            // take part (its hull misses that node): its grid would never be read.
+            let h1 = self.spacing;
+            if c != own
+                && self.params.grid.interpolation == Interpolation::Linear
+                && !(bbox[0] <= -h1 && bbox[1] >= h1 && bbox[2] <= -h1 && bbox[3] >= h1)
+            {
+                if quadric_heights {
+                    s.height[c] = quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius)
+                        .filter(|h| h.abs() <= 3.0 * self.sigma);
+                }
                 continue;
             }
             let values = &mut s.values[c * len..(c + 1) * len];
