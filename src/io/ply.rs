@@ -65,6 +65,7 @@
 //!   [5.1-5.5 s], 4.0-5.1 s to write. ASCII reading is now dominated by Rust's float
 //!   parsing, about 220 ns per 5-value line [510-550 ns].
 
+use std::collections::HashSet;
 use std::fmt;
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, ErrorKind, Read, Write};
@@ -78,12 +79,15 @@ use ply_rs_bw::ply::{
 
 use crate::io::atomic::write_atomically;
 
-/// Longest accepted header line (bytes, newline included).
-const MAX_HEADER_LINE: usize = 64 * 1024;
-/// Largest accepted header (bytes).
-const MAX_HEADER_BYTES: u64 = 16 << 20;
-/// Longest accepted ASCII payload line (bytes, newline included).
-const MAX_ASCII_LINE: usize = 16 << 20;
+/// Longest accepted header line: 64 KiB, not counting its newline. A longer line is refused
+/// once one byte more than this has been read, without reading the rest of it.
+pub const MAX_HEADER_LINE: usize = 64 * 1024;
+/// Largest accepted header: 16 MiB; reading stops at the first line that ends past this.
+pub const MAX_HEADER_BYTES: u64 = 16 << 20;
+/// Longest accepted ASCII payload line: 16 MiB, not counting its newline. A longer line is
+/// refused once more than this has been read (at most one read buffer more), without
+/// reading the rest of it; lines of skipped elements too.
+pub const MAX_ASCII_LINE: usize = 16 << 20;
 /// Upper bound on pre-allocated records when the input size is unknown (streams).
 const STREAM_PREALLOC: usize = 1 << 16;
 /// Buffer size used by [`read_ply`].
@@ -355,7 +359,8 @@ impl fmt::Display for Encoding {
 pub struct PlyCloud {
     /// x, y, z of the vertex element, widened to f64.
     pub positions: Vec<[f64; 3]>,
-    /// F32 or F64 as in the file (the type of x); the type x, y, z are written with.
+    /// F32 or F64 as in the file (F64 if any of x, y, z is a double, so that writing the
+    /// cloud back loses nothing); the type x, y, z are written with.
     pub position_type: ScalarType,
     /// Every other scalar vertex property, in file order, values unchanged.
     pub columns: Vec<Column>,
@@ -574,14 +579,57 @@ pub fn read_ply_from<R: std::io::BufRead>(
     read_impl(reader, source, opts, None)
 }
 
+/// Reads a PLY file held in memory; `source` is used only in error messages.
+///
+/// The input size is known, so this behaves exactly like [`read_ply`] on a file with these
+/// bytes: record counts are checked against the size before anything is allocated.
+///
+/// # Errors
+///
+/// As for [`read_ply`].
+pub fn read_ply_bytes(
+    bytes: &[u8],
+    source: &Path,
+    opts: &ReadOptions,
+) -> Result<PlyCloud, PlyError> {
+    read_impl(bytes, source, opts, Some(bytes.len() as u64))
+}
+
 // ---------------------------------------------------------------------------------------
 // Reading: input wrapper
 // ---------------------------------------------------------------------------------------
 
 /// A `BufRead` that counts consumed bytes (header size, position of a failure in a record).
+///
+/// It also keeps the first `keep` bytes handed out through `read_exact` since `kept` was
+/// last cleared: the binary record reader clears it at the start of each record, so that
+/// after a failure the record's leading values up to its first list length can be decoded
+/// for the message (`ply-rs-bw` does not report them).
 struct Src<R> {
     inner: R,
     pos: u64,
+    kept: Vec<u8>,
+    keep: usize,
+}
+
+impl<R> Src<R> {
+    fn new(inner: R) -> Src<R> {
+        Src {
+            inner,
+            pos: 0,
+            kept: Vec::new(),
+            keep: 0,
+        }
+    }
+
+    #[inline]
+    fn remember(&mut self, bytes: &[u8]) {
+        let room = self.keep.saturating_sub(self.kept.len());
+        if room > 0 {
+            self.kept
+                .extend_from_slice(bytes.get(..room.min(bytes.len())).unwrap_or_default());
+        }
+    }
 }
 
 impl<R: BufRead> Read for Src<R> {
@@ -607,6 +655,7 @@ impl<R: BufRead> Read for Src<R> {
         };
         if served {
             self.consume(n);
+            self.remember(out);
             return Ok(());
         }
         let mut filled = 0;
@@ -623,6 +672,7 @@ impl<R: BufRead> Read for Src<R> {
                 Err(e) => return Err(e),
             }
         }
+        self.remember(out);
         Ok(())
     }
 }
@@ -698,6 +748,18 @@ struct ElemInfo {
 }
 
 impl ElemInfo {
+    /// Byte offset (binary), count type and item type of the first list property, if any.
+    fn first_list(&self) -> Option<(u64, ScalarType, ScalarType)> {
+        let mut offset = 0u64;
+        for p in &self.props {
+            match p.kind {
+                PropKind::Scalar(t) => offset += t.size() as u64,
+                PropKind::List(c, t) => return Some((offset, c, t)),
+            }
+        }
+        None
+    }
+
     fn has_list(&self) -> bool {
         self.props
             .iter()
@@ -791,6 +853,10 @@ fn parse_header<R: BufRead>(src: &mut Src<R>, path: &Path) -> Result<HeaderInfo,
     let mut elements: Vec<ElemInfo> = Vec::new();
     let mut comments = 0usize;
     let mut obj_infos = 0usize;
+    // Names seen so far (element names; property names of the current element), so that a
+    // header of many elements or properties is checked for repeats in linear time.
+    let mut element_names: HashSet<String> = HashSet::new();
+    let mut property_names: HashSet<String> = HashSet::new();
     loop {
         line_no += 1;
         match read_bounded_line(src, &mut buf, MAX_HEADER_LINE).map_err(|e| io_error(path, e))? {
@@ -879,12 +945,13 @@ fn parse_header<R: BufRead>(src: &mut Src<R>, path: &Path) -> Result<HeaderInfo,
                         format!("element '{}' count {count} is too large", shorten(name)),
                     ));
                 }
-                if elements.iter().any(|e| e.name == *name) {
+                if !element_names.insert((*name).to_string()) {
                     return Err(err(
                         line_no,
                         format!("element '{}' declared twice", shorten(name)),
                     ));
                 }
+                property_names.clear();
                 elements.push(ElemInfo {
                     name: (*name).to_string(),
                     count,
@@ -934,7 +1001,7 @@ fn parse_header<R: BufRead>(src: &mut Src<R>, path: &Path) -> Result<HeaderInfo,
                         format!("property '{}' before any element", shorten(name)),
                     ));
                 };
-                if elem.prop(name).is_some() {
+                if !property_names.insert(name.to_string()) {
                     return Err(err(
                         line_no,
                         format!(
@@ -1243,9 +1310,14 @@ impl<R: BufRead> RecordReader<'_, R> {
                 let def = elem.to_ply_def();
                 let parser = Parser::<E>::new();
                 let big = self.encoding == Encoding::BinaryBigEndian;
+                // Keep each record's bytes up to its first list length, for messages.
+                self.src.keep = elem.first_list().map_or(0, |(offset, count_type, _)| {
+                    usize::try_from(offset).unwrap_or(0) + count_type.size()
+                });
                 for i in 0..elem.count {
                     let at = PayloadPos::Record(i);
                     let start = self.src.pos;
+                    self.src.kept.clear();
                     let parsed = if big {
                         parser.read_big_endian_element(&mut self.src, &def)
                     } else {
@@ -1255,7 +1327,8 @@ impl<R: BufRead> RecordReader<'_, R> {
                         Ok(row) => row,
                         Err(e) => {
                             let consumed = self.src.pos - start;
-                            let (property, message) = diagnose_binary(elem, consumed, &e);
+                            let (property, message) =
+                                diagnose_binary(elem, consumed, &self.src.kept, big, &e);
                             return Err(self.payload_error(elem, at, property, message));
                         }
                     };
@@ -1521,13 +1594,21 @@ fn set_list<'a, E: PropertyAccess>(
     Ok(())
 }
 
-/// Explains a binary decoding failure after `consumed` bytes of the record.
-fn diagnose_binary(elem: &ElemInfo, consumed: u64, e: &ParseError) -> (Option<String>, String) {
+/// Explains a binary decoding failure after `consumed` bytes of the record; `kept` holds the
+/// record's leading bytes up to and including its first list length (see [`Src`]).
+fn diagnose_binary(
+    elem: &ElemInfo,
+    consumed: u64,
+    kept: &[u8],
+    big_endian: bool,
+    e: &ParseError,
+) -> (Option<String>, String) {
     // Locate the property by byte offset. Past the start of the first list the offsets
     // are unknown, unless that list is the record's last property.
     let mut offset = 0u64;
     let mut property = None;
     let mut ty = String::new();
+    let mut list_detail = None;
     for (k, p) in elem.props.iter().enumerate() {
         let is_list = matches!(p.kind, PropKind::List(..));
         let size = match p.kind {
@@ -1537,6 +1618,14 @@ fn diagnose_binary(elem: &ElemInfo, consumed: u64, e: &ParseError) -> (Option<St
         if consumed < offset + size || (is_list && (consumed == offset + size || last)) {
             property = Some(p.name.clone());
             ty = p.kind.to_string();
+            if let PropKind::List(count_type, item) = p.kind {
+                if consumed >= offset + size {
+                    list_detail = list_length(kept, offset, count_type, big_endian).map(|n| {
+                        let present = (consumed - offset - size) / item.size() as u64;
+                        format!("the list declares {n} entries, but the file ends after {present}")
+                    });
+                }
+            }
             break;
         }
         if is_list {
@@ -1545,10 +1634,10 @@ fn diagnose_binary(elem: &ElemInfo, consumed: u64, e: &ParseError) -> (Option<St
         offset += size;
     }
     let message = if e.kind() == ErrorKind::UnexpectedEof {
-        let what = if property.is_some() {
-            format!("while reading its '{ty}' value")
-        } else {
-            format!("after {consumed} bytes of the record")
+        let what = match (&property, &list_detail) {
+            (Some(_), Some(detail)) => format!("in its '{ty}' value: {detail}"),
+            (Some(_), None) => format!("while reading its '{ty}' value"),
+            (None, _) => format!("after {consumed} bytes of the record"),
         };
         format!(
             "unexpected end of file {what}; the header declares {} '{}' records",
@@ -1558,6 +1647,32 @@ fn diagnose_binary(elem: &ElemInfo, consumed: u64, e: &ParseError) -> (Option<St
         e.to_string().replace(['\n', '\t'], " ")
     };
     (property, message)
+}
+
+/// Decodes a binary list length of type `count_type` at `offset` in `kept`.
+fn list_length(kept: &[u8], offset: u64, count_type: ScalarType, big_endian: bool) -> Option<i64> {
+    let start = usize::try_from(offset).ok()?;
+    let bytes = kept.get(start..start.checked_add(count_type.size())?)?;
+    let mut b = [0u8; 4];
+    if big_endian {
+        b.get_mut(4 - bytes.len()..)?.copy_from_slice(bytes);
+    } else {
+        b.get_mut(..bytes.len())?.copy_from_slice(bytes);
+    }
+    let raw = if big_endian {
+        u32::from_be_bytes(b)
+    } else {
+        u32::from_le_bytes(b)
+    };
+    Some(match count_type {
+        ScalarType::I8 => i64::from(raw as u8 as i8),
+        ScalarType::U8 => i64::from(raw as u8),
+        ScalarType::I16 => i64::from(raw as u16 as i16),
+        ScalarType::U16 => i64::from(raw as u16),
+        ScalarType::I32 => i64::from(raw as i32),
+        ScalarType::U32 => i64::from(raw),
+        ScalarType::F32 | ScalarType::F64 => return None,
+    })
 }
 
 /// Positions in the vertex element and the columns kept.
@@ -1574,8 +1689,12 @@ fn vertex_layout(elem: &ElemInfo, path: &Path) -> Result<VertexLayout, PlyError>
         match elem.prop(axis) {
             None => missing.push(axis),
             Some(p) => match p.kind {
+                // The widest of the three, so that writing the cloud back keeps every
+                // coordinate exactly (a float widened to double is exact).
                 PropKind::Scalar(t) if t.is_float() => {
-                    position_type.get_or_insert(t);
+                    if position_type != Some(ScalarType::F64) {
+                        position_type = Some(t);
+                    }
                 }
                 kind => {
                     return Err(PlyError::PositionType {
@@ -1745,10 +1864,7 @@ fn read_impl<R: BufRead>(
     opts: &ReadOptions,
     total_len: Option<u64>,
 ) -> Result<PlyCloud, PlyError> {
-    let mut src = Src {
-        inner: reader,
-        pos: 0,
-    };
+    let mut src = Src::new(reader);
     let header = parse_header(&mut src, path)?;
     let encoding = header.encoding;
 
@@ -2479,7 +2595,10 @@ mod tests {
                 "{e:?}"
             );
             assert!(
-                s.contains("end of file while reading its 'list uchar int' value"),
+                s.contains(
+                    "end of file in its 'list uchar int' value: the list declares 255 \
+                     entries, but the file ends after 10"
+                ),
                 "{s}"
             );
         }
@@ -3011,8 +3130,29 @@ mod tests {
         bytes.extend_from_slice(&0.1f64.to_be_bytes());
         bytes.extend_from_slice(&(-2.0f32).to_be_bytes());
         let c = read_both(("mixed.ply", &bytes), &NO_FACES).unwrap();
-        assert_eq!(c.position_type, ScalarType::F32);
+        // The widest type, so that writing back keeps y = 0.1 exactly (found by fuzzing:
+        // fuzz/regressions/ply/mixed-float-double-round-trip).
+        assert_eq!(c.position_type, ScalarType::F64);
         assert_eq!(c.positions, vec![[1.5, 0.1, -2.0]]);
+        for enc in ENCODINGS {
+            let back = read_sized("back.ply", &write_to_vec(&c, enc), &NO_FACES).unwrap();
+            assert_eq!(back.positions, c.positions, "{enc}");
+        }
+        // Any one double makes the positions double.
+        for (x, y, z) in [("double", "float", "float"), ("float", "float", "double")] {
+            let text = format!(
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty {x} x\nproperty {y} y\n\
+                 property {z} z\nend_header\n1 2 3\n"
+            );
+            let c = read_str(&text, &NO_FACES).unwrap();
+            assert_eq!(c.position_type, ScalarType::F64, "{x} {y} {z}");
+        }
+        let all_float =
+            format!("ply\nformat ascii 1.0\nelement vertex 1\n{XYZ}end_header\n1 2 3\n");
+        assert_eq!(
+            read_str(&all_float, &NO_FACES).unwrap().position_type,
+            ScalarType::F32
+        );
     }
 
     #[test]

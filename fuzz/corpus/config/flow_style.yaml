@@ -1,0 +1,1 @@
+{version: 1, params: {noise_sigma: 0.01, grid: {size: 11, window: 5}}, jobs: [{name: a, scans: [{path: a.ply, translation: [1, 2, 3], quaternion: [0, 0, 0, 1]}, {path: b.ply, matrix: [1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]}], denoise: [0, b], output: {per_scan_dir: out, ascii: true}}]}

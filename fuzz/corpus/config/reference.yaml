@@ -1,0 +1,51 @@
+# Every key of a beltrami config (schema version 1), with its default value.
+# docs/config.md describes each one; everything except `version`, the job's
+# `name`, its scans and its `output` may be left out.
+version: 1                        # required; the only version is 1
+
+params:                           # defaults for every job; a job's own `params` override them field by field
+  noise_sigma: auto               # noise level σ in world units (> 0), or `auto` to estimate it per job
+  neighbors:
+    k_min: 16                     # minimum neighbours per neighbourhood, ≥ 3; r_kmin is the mean k_min-th neighbour distance
+    k_max: 96                     # most neighbours taken from one scan (Eq. 9 clamp), k_min to 4096
+    radius_sigmas: 5.0            # R = max(radius_sigmas · σ, r_kmin) (Eq. 8), > 0
+  grid:
+    size: 21                      # nodes per side M of the local height-map grid over [−R, R], odd, 5 to 201
+    window: 7                     # patch window W = 2w + 1 (Eq. 1), odd, ≤ size − 4
+    interpolation: linear         # resampling onto the grid: linear (Delaunay, reference) | splat (Gaussian)
+  flow:
+    beta: 2.0                     # dimensionless edge weight β (Eq. 3), ≥ 0
+    dt: 0.25                      # time step in grid units, in (0, 0.25]
+    iterations: 10                # number of Jacobi iterations (smoothing strength), 0 to 100000
+    update: consensus             # own (the paper's: only the own scan evolves) | consensus (weighted mean over channels)
+    consensus_heights: quadric    # other scans' centre heights in consensus: quadric (local fit) | interpolated (grid value)
+    fidelity: 0.2                 # weight λ ≥ 0 of the data term −λ(I − I⁰)
+    tol: 0.0                      # stop early when max |δ| < tol · σ, ≥ 0; 0 never stops early
+    direction: normal             # normal (Eq. 11) | line_of_sight (along the ray from the scan's sensor)
+  normals:
+    method: pca                   # pca (smallest covariance eigenvector) | robust (Fleishman et al. 2005)
+    seed: 0                       # job seed for robust, 0 to 2^64 − 1
+    subsets: 16                   # robust: random candidate planes per point, 1 to 1000
+    subset_size: 3                # robust: points per candidate, the point included, 3 to 32
+    threshold: 2.5                # robust: inlier threshold in robust σ (never below σ), 1 to 10
+    inliers_only: true            # robust: resample only the inliers (edge-aware)
+  non_finite: fail                # NaN/infinite input coordinates: fail (refuse the scan) | drop (drop them, with a warning)
+
+jobs:                             # required, at least one
+  - name: reference               # required, unique; letters, digits, `_`, `-`, `.` and the like (used in file names)
+    stanford_conf: ../data/bunny/bun.conf   # optional Stanford .conf; its scans come first, named by file stem
+    scans:                        # optional list (stanford_conf, scans, or both; at least one scan in all)
+      - path: ../data/bunny/bun_zipper.ply  # required; relative to this file's folder (here: the reconstructed model, as an extra channel)
+        name: zipper              # optional, default the file stem; unique within the job
+        weight: 1.0               # optional channel weight, > 0 (default: none given)
+        # pose (optional, default identity), one of:
+        #   matrix: [r00, r01, r02, tx,  r10, r11, r12, ty,  r20, r21, r22, tz,  0, 0, 0, 1]   # row-major 4x4
+        #   translation: [tx, ty, tz] and quaternion: [qx, qy, qz, qw]   # p_world = R(q)·p + t
+        translation: [0.0, 0.0, 0.0]
+        quaternion: [0.0, 0.0, 0.0, 1.0]
+    denoise: all                  # all | list of scan names and/or 0-based indices into the job's scans
+    params: {}                    # optional, same keys as the top-level params; overrides them for this job
+    output:                       # required; at least one of merged and per_scan_dir
+      merged: out/reference/denoised.ply   # all denoised target points, world frame
+      per_scan_dir: out/reference/scans    # one <scan name>.ply per target scan, in its sensor frame
+      ascii: false                # write ASCII PLY instead of binary little endian

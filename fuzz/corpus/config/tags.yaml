@@ -1,0 +1,1 @@
+!!map { version: !!int 1, jobs: !!seq [] }

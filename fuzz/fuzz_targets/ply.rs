@@ -1,0 +1,6 @@
+//! Fuzz target: see `beltrami_fuzz::ply` (fuzz/src/lib.rs) for what is checked.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    beltrami_fuzz::ply(data);
+});
