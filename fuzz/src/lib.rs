@@ -265,7 +265,7 @@ fn check_config_error(e: &ConfigError, text: &str) {
     for line in rendered.lines() {
         assert!(
             line.starts_with(CONFIG_PATH),
-            "problem line does not name the file: {line}"
+            "problem line {line:?} does not name the file: {rendered:?}"
         );
     }
 }

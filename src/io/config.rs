@@ -360,6 +360,25 @@ fn describe(v: &Value) -> String {
     }
 }
 
+/// `s` with control characters (newlines, tabs, escape sequences, ...) written as escapes
+/// (`\n`, `\u{1b}`), so that a problem quoting a key or value from the config stays on one
+/// line and cannot drive the terminal (found by fuzzing:
+/// `fuzz/regressions/config/newlines-in-quoted-value.yaml`).
+fn escape_controls(s: String) -> String {
+    if !s.chars().any(char::is_control) {
+        return s;
+    }
+    let mut out = String::with_capacity(s.len() + 8);
+    for c in s.chars() {
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 fn plural(n: usize) -> &'static str {
     if n == 1 {
         ""
@@ -554,8 +573,8 @@ impl Checker {
         self.problems.push(ConfigProblem {
             line: loc.line,
             column: loc.column,
-            field: field.into(),
-            message: message.into(),
+            field: escape_controls(field.into()),
+            message: escape_controls(message.into()),
         });
     }
 

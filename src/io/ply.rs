@@ -1603,35 +1603,50 @@ fn diagnose_binary(
     big_endian: bool,
     e: &ParseError,
 ) -> (Option<String>, String) {
-    // Locate the property by byte offset. Past the start of the first list the offsets
-    // are unknown, unless that list is the record's last property.
+    // Locate the property by byte offset. The first list's extent is known from its length
+    // (kept); past it, offsets are unknown, unless the list is the record's last property.
     let mut offset = 0u64;
     let mut property = None;
     let mut ty = String::new();
     let mut list_detail = None;
     for (k, p) in elem.props.iter().enumerate() {
-        let is_list = matches!(p.kind, PropKind::List(..));
-        let size = match p.kind {
-            PropKind::Scalar(t) | PropKind::List(t, _) => t.size() as u64,
-        };
         let last = k + 1 == elem.props.len();
-        if consumed < offset + size || (is_list && (consumed == offset + size || last)) {
-            property = Some(p.name.clone());
-            ty = p.kind.to_string();
-            if let PropKind::List(count_type, item) = p.kind {
-                if consumed >= offset + size {
-                    list_detail = list_length(kept, offset, count_type, big_endian).map(|n| {
-                        let present = (consumed - offset - size) / item.size() as u64;
-                        format!("the list declares {n} entries, but the file ends after {present}")
-                    });
+        let (found, next) = match p.kind {
+            PropKind::Scalar(t) => (consumed < offset + t.size() as u64, None),
+            PropKind::List(count_type, item) => {
+                let items_start = offset + count_type.size() as u64;
+                match list_length(kept, offset, count_type, big_endian) {
+                    _ if consumed < items_start => (true, None),
+                    // Refused by `ply-rs-bw` right after the length.
+                    Some(n) if n < 0 => (true, None),
+                    Some(n) => {
+                        let n = n.unsigned_abs();
+                        let end = u128::from(items_start)
+                            + u128::from(n) * u128::from(item.size() as u64);
+                        let found = u128::from(consumed) < end || last;
+                        if found {
+                            let present = (consumed - items_start) / item.size() as u64;
+                            list_detail = Some(format!(
+                                "the list declares {n} entries, but the file ends after {present}"
+                            ));
+                        }
+                        (found, u64::try_from(end).ok())
+                    }
+                    None if consumed == items_start || last => (true, None),
+                    None => break,
                 }
             }
+        };
+        if found {
+            property = Some(p.name.clone());
+            ty = p.kind.to_string();
             break;
         }
-        if is_list {
-            break;
-        }
-        offset += size;
+        offset = match (p.kind, next) {
+            (PropKind::Scalar(t), _) => offset + t.size() as u64,
+            (PropKind::List(..), Some(end)) => end,
+            (PropKind::List(..), None) => break,
+        };
     }
     let message = if e.kind() == ErrorKind::UnexpectedEof {
         let what = match (&property, &list_detail) {
@@ -2602,6 +2617,55 @@ mod tests {
                 "{s}"
             );
         }
+    }
+
+    #[test]
+    fn binary_list_errors_name_the_list_and_its_length() {
+        let head = format!(
+            "ply\nformat binary_big_endian 1.0\nelement vertex 1\n{XYZ}\
+             property list int short s\nproperty uchar q\nend_header\n"
+        );
+        let record = |len: i32, items: &[i16], q: Option<u8>| {
+            let mut b = head.clone().into_bytes();
+            for v in [1f32, 2.0, 3.0] {
+                b.extend(v.to_be_bytes());
+            }
+            b.extend(len.to_be_bytes());
+            for i in items {
+                b.extend(i.to_be_bytes());
+            }
+            b.extend(q);
+            b
+        };
+        let check = |bytes: Vec<u8>, property: &str, needle: &str| {
+            // (With the size known, a record shorter than its fixed part is refused up front.)
+            assert!(read_sized("list.ply", &bytes, &NO_FACES).is_err());
+            let (e, s) = err_text(read_stream("list.ply", &bytes, &NO_FACES));
+            assert!(
+                matches!(&e, PlyError::Payload { at: PayloadPos::Record(0), property: Some(p), .. } if p == property),
+                "{e:?}"
+            );
+            assert!(s.contains(needle), "{s}");
+        };
+        // Cut inside the list, which is not the last property.
+        check(
+            record(5, &[7], None),
+            "s",
+            "in its 'list int short' value: the list declares 5 entries, but the file ends after 1",
+        );
+        // Cut inside the length itself.
+        let mut short = record(1, &[], None);
+        short.truncate(short.len() - 2);
+        check(short, "s", "while reading its 'list int short' value");
+        // The list complete, the scalar after it missing.
+        check(
+            record(2, &[7, 8], None),
+            "q",
+            "while reading its 'uchar' value",
+        );
+        // A negative length.
+        check(record(-2, &[7, 8], Some(1)), "s", "negative");
+        assert!(read_both(("list.ply", &record(2, &[7, 8], Some(1))), &NO_FACES).is_ok());
     }
 
     #[test]

@@ -1,5 +1,7 @@
-//! One integration-test binary: the CLI on small synthetic and real data.
+//! One integration-test binary: the CLI on small synthetic and real data, and the parsers
+//! on hostile input (`parsers`: fuzz corpus replay, absurd sizes, PLY round trips).
 mod bunny;
 mod cli;
+mod parsers;
 mod quality;
 mod support;
