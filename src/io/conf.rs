@@ -52,12 +52,18 @@ pub enum ConfError {
     },
 }
 
-/// Reads and parses a `.conf` file.
+/// Largest `.conf` file read (bytes): 16 MiB (the Stanford bunny's is under 1 KiB). A larger
+/// one is refused after reading one byte more than this.
+pub const MAX_CONF_BYTES: u64 = 16 << 20;
+
+/// Reads and parses a `.conf` file (of at most [`MAX_CONF_BYTES`]).
 pub fn read_conf(path: &Path) -> Result<Vec<ConfEntry>, ConfError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::io::read_text_limited(path, MAX_CONF_BYTES, "Stanford .conf file").map_err(
+        |source| ConfError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    )?;
     parse_conf(&text, path)
 }
 

@@ -22,7 +22,7 @@
 //! ← the job's `params`. Relative paths resolve against the config file's
 //! folder; the resolved paths are absolute.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::fmt;
 use std::path::{Component, Path, PathBuf};
 
@@ -131,7 +131,7 @@ impl ConfigError {
 }
 
 /// One problem in a config file.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct ConfigProblem {
     /// 1-based line in the config file, when known.
     pub line: Option<usize>,
@@ -166,12 +166,19 @@ fn render_problems(path: &Path, problems: &[ConfigProblem]) -> String {
     out
 }
 
-/// Reads, parses and validates the config file at `path`.
+/// Largest config file read (bytes): 16 MiB. A larger one is refused after reading one
+/// byte more than this.
+pub const MAX_CONFIG_BYTES: u64 = 16 << 20;
+
+/// Reads, parses and validates the config file at `path` (of at most [`MAX_CONFIG_BYTES`]).
 pub fn load_config(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text =
+        crate::io::read_text_limited(path, MAX_CONFIG_BYTES, "config").map_err(|source| {
+            ConfigError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        })?;
     parse_config(&text, path)
 }
 
@@ -204,10 +211,12 @@ pub fn parse_config(text: &str, path: &Path) -> Result<Config, ConfigError> {
             jobs,
         });
     }
-    // Top-level parameter problems are found once per job; keep one of each.
+    // Top-level parameter problems are found once per job; keep one of each (in linear
+    // time: a config can have a problem per node).
+    let mut seen: HashSet<ConfigProblem> = HashSet::with_capacity(problems.len());
     let mut unique: Vec<ConfigProblem> = Vec::with_capacity(problems.len());
     for p in problems.drain(..) {
-        if !unique.contains(&p) {
+        if seen.insert(p.clone()) {
             unique.push(p);
         }
     }
@@ -1655,24 +1664,32 @@ impl Checker {
         }
         let mut seen: HashMap<usize, String> = HashMap::new();
         let mut ok = selectors.len() == items.len();
+        // The first scan names and their list, for messages on unknown names (made once).
+        let mut known: Option<(Vec<&str>, String)> = None;
         for (selector, item, field) in selectors {
             let (k, spelled) = match selector {
                 Selector::Name(s) => match names.get(&s) {
                     Some(&k) => (k, format!("`{s}`")),
                     None => {
-                        let mut known: Vec<&str> =
-                            drafts.iter().filter_map(|d| d.name.as_deref()).collect();
-                        let more = known.len() > 12;
-                        known.truncate(12);
-                        let mut list = known
-                            .iter()
-                            .map(|n| format!("`{n}`"))
-                            .collect::<Vec<_>>()
-                            .join(", ");
-                        if more {
-                            list.push_str(", …");
-                        }
-                        let hint = closest(&s, &known)
+                        let (known, list) = known.get_or_insert_with(|| {
+                            let mut known: Vec<&str> = drafts
+                                .iter()
+                                .filter_map(|d| d.name.as_deref())
+                                .take(13)
+                                .collect();
+                            let more = known.len() > 12;
+                            known.truncate(12);
+                            let mut list = known
+                                .iter()
+                                .map(|n| format!("`{n}`"))
+                                .collect::<Vec<_>>()
+                                .join(", ");
+                            if more {
+                                list.push_str(", …");
+                            }
+                            (known, list)
+                        });
+                        let hint = closest(&s, known)
                             .map(|g| format!(" (did you mean `{g}`?)"))
                             .unwrap_or_default();
                         self.push(

@@ -8,7 +8,8 @@ use std::io::{BufReader, Read};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
-use beltrami::io::config::parse_config;
+use beltrami::io::conf::{read_conf, ConfError, MAX_CONF_BYTES};
+use beltrami::io::config::{load_config, parse_config};
 use beltrami::io::ply::{
     read_ply, read_ply_bytes, read_ply_from, ColumnData, Encoding, PayloadPos, PlyCloud, PlyError,
     ReadOptions, ScalarType, MAX_ASCII_LINE, MAX_HEADER_BYTES, MAX_HEADER_LINE,
@@ -1186,4 +1187,97 @@ fn every_type_and_alias_at_its_extremes() {
             }
         }
     }
+}
+
+/// Configs and `.conf` files are read up to a documented limit: a larger file (a scan given
+/// as the config by mistake) or an endless one (`/dev/zero`) is refused without reading it
+/// all, with the file named.
+#[test]
+fn config_and_conf_files_are_read_up_to_a_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let conf = dir.path().join("big.conf");
+    let mut text = "#".repeat(MAX_CONF_BYTES as usize - 1);
+    text.push('\n');
+    std::fs::write(&conf, &text).unwrap();
+    assert_eq!(read_conf(&conf).unwrap(), Vec::new());
+    text.push('\n');
+    std::fs::write(&conf, &text).unwrap();
+    let e = read_conf(&conf).unwrap_err();
+    assert!(matches!(e, ConfError::Io { .. }), "{e:?}");
+    let s = e.to_string();
+    assert!(
+        s.contains("big.conf") && s.contains("larger than 16777216 bytes"),
+        "{s}"
+    );
+
+    let config = dir.path().join("big.yaml");
+    std::fs::write(&config, &text).unwrap();
+    let s = load_config(&config).unwrap_err().to_string();
+    assert!(
+        s.starts_with("cannot read config")
+            && s.contains("big.yaml")
+            && s.contains("larger than 16777216 bytes, the most a config may have"),
+        "{s}"
+    );
+    std::fs::write(&config, b"version: 1\n\xff\n").unwrap();
+    let s = load_config(&config).unwrap_err().to_string();
+    assert!(
+        s.contains("not UTF-8 text (invalid byte at offset 11)"),
+        "{s}"
+    );
+
+    // A config naming the too-large .conf.
+    std::fs::write(
+        &config,
+        "version: 1\njobs:\n  - name: a\n    stanford_conf: big.conf\n    output: { merged: o.ply }\n",
+    )
+    .unwrap();
+    let e = load_config(&config).unwrap_err();
+    let s = e.to_string();
+    assert!(
+        s.contains("big.yaml:4:20: jobs[0].stanford_conf: cannot read the Stanford .conf file")
+            && s.contains("larger than 16777216 bytes"),
+        "{s}"
+    );
+
+    let zero = Path::new("/dev/zero");
+    if zero.exists() {
+        let s = read_conf(zero).unwrap_err().to_string();
+        assert!(s.contains("/dev/zero") && s.contains("larger than"), "{s}");
+        let s = load_config(zero).unwrap_err().to_string();
+        assert!(s.contains("/dev/zero") && s.contains("larger than"), "{s}");
+    }
+}
+
+/// A config with a problem for each of many nodes is checked in about linear time. The
+/// problems were deduplicated, and unknown scan names listed, in quadratic time: the first
+/// case took 11.8 s on the 2-core development machine before, about 1 s after (release).
+#[test]
+fn configs_with_many_problems_are_checked_quickly() {
+    let mut text = String::from("version: 1\n");
+    for i in 0..100_000 {
+        text.push_str(&format!("k{i}: 1\n"));
+    }
+    text.push_str("jobs: []\n");
+    let start = std::time::Instant::now();
+    let e = parse_config(&text, Path::new("/x/c.yaml")).unwrap_err();
+    let took = start.elapsed();
+    assert_eq!(e.problems().len(), 100_001);
+    assert!(took.as_secs() < 6, "{took:?}");
+
+    let mut text =
+        String::from("version: 1\njobs:\n  - name: a\n    output: { merged: o.ply }\n    scans:\n");
+    for i in 0..40_000 {
+        text.push_str(&format!("      - {{ path: s{i}.ply }}\n"));
+    }
+    text.push_str("    denoise:\n");
+    for i in 0..40_000 {
+        text.push_str(&format!("      - t{i}\n"));
+    }
+    let start = std::time::Instant::now();
+    let e = parse_config(&text, Path::new("/x/c.yaml")).unwrap_err();
+    let took = start.elapsed();
+    assert_eq!(e.problems().len(), 40_000);
+    assert!(e.problems()[0].message.contains("unknown scan name `t0`"));
+    assert!(took.as_secs() < 6, "{took:?}");
 }
