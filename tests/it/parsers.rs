@@ -703,7 +703,8 @@ fn header_with_many_elements_is_read_quickly() {
     let c = read_ply_bytes(&bytes, Path::new("many.ply"), &NO_FACES).unwrap();
     assert!(c.positions.is_empty());
     let took = start.elapsed();
-    // Quadratic checks took minutes here; linear ones take about 0.1 s.
+    // With the repeat checks quadratic this took 177 s on the 2-core development machine;
+    // linear, about 1 s (release, string building included).
     assert!(took.as_secs() < 10, "{took:?}");
     let mut dup = body.clone();
     dup.push_str("element e7 0\n");
