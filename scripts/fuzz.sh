@@ -17,9 +17,8 @@
 # to fuzz/logs/<target>.log (ignored by git); the last status line (#runs, cov, ft,
 # corp, exec/s) is printed at the end.
 #
-# To fold the work corpus into the committed one (keeping it small):
-#   cargo +nightly fuzz cmin <target> fuzz/corpus-work/<target> fuzz/corpus/<target>   # then
-#   see docs/hardening.md ("Updating the corpus").
+# To add to the committed corpus the work-corpus inputs that reach new code, see
+# docs/hardening.md ("Updating the corpus").
 set -euo pipefail
 
 cd "$(dirname "$0")/../fuzz"
