@@ -1,6 +1,8 @@
-//! One integration-test binary: the CLI on small synthetic and real data.
+//! One integration-test binary: the CLI on small synthetic and real data, and the parsers
+//! on hostile input (`parsers`: fuzz corpus replay, absurd sizes, PLY round trips).
 mod bunny;
 mod cli;
 mod hardening;
+mod parsers;
 mod quality;
 mod support;
