@@ -214,6 +214,8 @@ pub fn robust_normal(
     s: &mut RobustScratch,
 ) -> Option<NormalEstimate> {
     let n = pts.len();
+    // No estimate leaves no inliers (never a previous call's).
+    s.inliers.clear();
     if n < 3 {
         return None;
     }
@@ -327,6 +329,25 @@ mod robust_tests {
     use super::*;
     use crate::neighborhood::ScanIndex;
     use crate::synthetic::Rng;
+
+    #[test]
+    fn no_estimate_leaves_no_inliers() {
+        let mut s = RobustScratch::default();
+        let mut rng = Rng::new(1);
+        let params = RobustParams {
+            subsets: 16,
+            subset_size: 3,
+            threshold: 2.5,
+        };
+        let plane: Vec<Vector3<f64>> = (0..30)
+            .map(|i| Vector3::new((i % 6) as f64, (i / 6) as f64, 0.0))
+            .collect();
+        assert!(robust_normal(&plane, 0.01, &params, &mut rng, &Vector3::z(), &mut s).is_some());
+        assert!(!s.inliers().is_empty());
+        let cluster = vec![Vector3::zeros(); 5];
+        assert!(robust_normal(&cluster, 0.01, &params, &mut rng, &Vector3::z(), &mut s).is_none());
+        assert!(s.inliers().is_empty());
+    }
 
     /// A noiseless cube surface sampled on jittered grids; returns points and true normals.
     fn cube(half: f64, per_side: usize, rng: &mut Rng) -> (Vec<[f64; 3]>, Vec<Vector3<f64>>) {

@@ -830,7 +830,7 @@ impl Flow {
                     prev_normal,
                     &mut s.robust,
                 );
-                if nrm.inliers_only {
+                if nrm.inliers_only && est.is_some() {
                     s.keep.clear();
                     s.keep.resize(s.relative.len(), false);
                     for &j in s.robust.inliers() {
@@ -1173,6 +1173,24 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Regression: a point whose neighbourhood has no robust plane (a cluster of
+    /// coincident points) after one that had one used to index the earlier point's
+    /// inliers and panic. Now it is held with its normal flagged, and the rest move.
+    #[test]
+    fn robust_normals_hold_points_without_a_plane() {
+        let mut rng = Rng::new(8);
+        let mut pts = plane(Vector3::z(), Vector3::zeros(), 30, 0.01, &mut rng);
+        pts.extend(std::iter::repeat_n([5.0, 5.0, 0.0], 40));
+        let mut p = Params::default();
+        p.noise_sigma = NoiseSigma::Given(0.001);
+        p.normals.method = NormalMethod::Robust;
+        let out = run_one(&pts, [0.0, 0.0, 1.0], &p);
+        let last = out.report.iterations.last().unwrap();
+        assert!(last.degenerate_normal >= 40, "{last:?}");
+        assert!(out.positions[0].iter().flatten().all(|v| v.is_finite()));
+        assert!(out.unstable[0][pts.len() - 1]);
     }
 
     #[test]
