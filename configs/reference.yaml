@@ -23,9 +23,9 @@ params:                           # defaults for every job; a job's own `params`
     tol: 0.0                      # stop early when max |δ| < tol · σ, ≥ 0; 0 never stops early
     direction: normal             # normal (Eq. 11) | line_of_sight (along the ray from the scan's sensor)
   normals:
-    method: pca                   # pca (smallest covariance eigenvector) | robust (Fleishman et al. 2005)
+    method: robust                # robust (Fleishman et al. 2005, default) | pca (smallest covariance eigenvector)
     seed: 0                       # job seed for robust, 0 to 2^64 − 1
-    subsets: 16                   # robust: random candidate planes per point, 1 to 1000
+    subsets: 8                    # robust: random candidate planes per point, 1 to 1000
     subset_size: 3                # robust: points per candidate, the point included, 3 to 32
     threshold: 2.5                # robust: inlier threshold in robust σ (never below σ), 1 to 10
     inliers_only: true            # robust: resample only the inliers (edge-aware)

@@ -48,6 +48,10 @@ const EDGE_SPACINGS: f64 = 3.0;
 /// Markers around the hand-written intro that a rerun keeps.
 const INTRO_BEGIN: &str = "<!-- intro: hand-written, kept when the file is regenerated -->";
 const INTRO_END: &str = "<!-- /intro -->";
+/// Markers around the hand-written appendix (other measured tables, each with the command
+/// that made it) that a rerun keeps at the end.
+const APPENDIX_BEGIN: &str = "<!-- appendix: hand-written, kept when the file is regenerated -->";
+const APPENDIX_END: &str = "<!-- /appendix -->";
 
 const USAGE: &str = "\
 results_table: denoise synthetic scan sets (and the real bunny) with every method, measure
@@ -926,10 +930,15 @@ smoothers (CGAL bilateral and jet, PCL MLS) reach RMS ÷ noisy of 0.29–0.37; t
 
 /// The hand-written intro of an existing output file (between the markers), if any.
 fn existing_intro(out: Option<&Path>) -> Option<String> {
+    existing_block(out, INTRO_BEGIN, INTRO_END)
+}
+
+/// The text between `begin` and `end` in an existing output file, if any.
+fn existing_block(out: Option<&Path>, begin: &str, end: &str) -> Option<String> {
     let text = std::fs::read_to_string(out?).ok()?;
-    let start = text.find(INTRO_BEGIN)? + INTRO_BEGIN.len();
-    let end = start + text[start..].find(INTRO_END)?;
-    Some(text[start..end].trim().to_string())
+    let start = text.find(begin)? + begin.len();
+    let stop = start + text[start..].find(end)?;
+    Some(text[start..stop].trim().to_string())
 }
 
 /// Bound on how far `--misreg small` moves a surface point, in bounding radii.
@@ -947,6 +956,7 @@ struct Header<'a> {
     /// Read when the run starts, so a commit made during a long run does not show.
     commit: String,
     intro: String,
+    appendix: Option<String>,
     point_counts: Vec<(String, String, usize)>,
 }
 
@@ -1167,6 +1177,9 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
                 detail_table(&mut md, &block);
             }
         }
+    }
+    if let Some(a) = &h.appendix {
+        let _ = writeln!(md, "{APPENDIX_BEGIN}\n\n{a}\n\n{APPENDIX_END}");
     }
     md
 }
@@ -1484,6 +1497,7 @@ fn main() -> Result<()> {
         load_start,
         commit,
         intro: existing_intro(opts.out.as_deref()).unwrap_or_else(|| DEFAULT_INTRO.to_string()),
+        appendix: existing_block(opts.out.as_deref(), APPENDIX_BEGIN, APPENDIX_END),
         point_counts,
     };
     let md = render(&header, &rows, bunny.as_ref());

@@ -132,11 +132,11 @@ pub enum NormalMethod {
 /// Normal estimation parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct NormalParams {
-    /// Estimator. Default `pca`.
+    /// Estimator. Default `robust` (measured: docs/results.md, "Normals: PCA vs robust").
     pub method: NormalMethod,
     /// Job seed for randomised estimators; each point derives its own from it. Default 0.
     pub seed: u64,
-    /// `robust`: random candidate planes per point. 1 to 1000. Default 16.
+    /// `robust`: random candidate planes per point. 1 to 1000. Default 8.
     pub subsets: usize,
     /// `robust`: points per candidate plane, the point itself included (3 = exact plane). 3 to 32. Default 3.
     pub subset_size: usize,
@@ -211,9 +211,9 @@ impl Default for Params {
                 direction: MoveDirection::Normal,
             },
             normals: NormalParams {
-                method: NormalMethod::Pca,
+                method: NormalMethod::Robust,
                 seed: 0,
-                subsets: 16,
+                subsets: 8,
                 subset_size: 3,
                 threshold: 2.5,
                 inliers_only: true,

@@ -821,7 +821,15 @@ impl Flow {
                     );
                 }
                 let nrm = &self.params.normals;
-                let mut rng = Rng::new(point_seed(nrm.seed, g as u64, iteration as u64));
+                // Seeded by the point's neighbourhood (its fixed neighbour lists), not its
+                // index: coincident copies of a point then draw the same subsets and stay
+                // together, and the seed is independent of coordinates and threads.
+                let key = (0..channels)
+                    .flat_map(|c| lists.get(t, c).iter().copied())
+                    .fold(0xcbf2_9ce4_8422_2325u64, |h, j| {
+                        (h ^ j as u64).wrapping_mul(0x0000_0100_0000_01b3)
+                    });
+                let mut rng = Rng::new(point_seed(nrm.seed, key, iteration as u64));
                 let est = robust_normal(
                     &s.relative,
                     self.sigma,
@@ -1294,11 +1302,21 @@ mod tests {
                 p[2] += step;
             }
         }
+        // The metric's effect alone: PCA normals, whose frames straddle the step.
         let mut contrast = Vec::new();
         for beta in [0.0, 10.0] {
-            let out = run_one(&pts, [0.0, 0.0, 5.0], &pure_flow(beta, 10, UpdateMode::Own));
+            let mut p = pure_flow(beta, 10, UpdateMode::Own);
+            p.normals.method = NormalMethod::Pca;
+            let out = run_one(&pts, [0.0, 0.0, 5.0], &p);
             contrast.push(step_contrast(&out.positions[0], out.report.scales.radius));
         }
+        // Robust normals with inlier-only resampling (the default) keep it even at β = 0.
+        let out = run_one(&pts, [0.0, 0.0, 5.0], &pure_flow(0.0, 10, UpdateMode::Own));
+        let robust = step_contrast(&out.positions[0], out.report.scales.radius);
+        assert!(
+            robust > 0.95 * step,
+            "robust normals, β = 0: contrast {robust}"
+        );
         eprintln!(
             "step contrast after 10 iterations: β = 0 {:.5}, β = 10 {:.5} (input {step})",
             contrast[0], contrast[1]

@@ -1110,7 +1110,12 @@ fn degenerate_geometry_is_held_flagged_or_refused_never_nan() {
     let held = last_iteration("dup")["degenerate_normal"].as_u64().unwrap();
     assert!((50..60).contains(&held), "{held}");
     assert!(max_diff(&c.positions[2 * n..], &dup[2 * n..], [0.0; 3]) < 1e-12);
-    assert!(max_diff(&c.positions[..n], &c.positions[n..2 * n], [0.0; 3]) < 1e-6 * sigma);
+    let copies = max_diff(&c.positions[..n], &c.positions[n..2 * n], [0.0; 3]);
+    eprintln!(
+        "duplicates: copies differ by up to {:.3e} σ",
+        copies / sigma
+    );
+    assert!(copies < 1e-6 * sigma);
     assert!(
         max_diff(&c.positions[..n], &plane, [0.0; 3]) > 0.1 * sigma,
         "not denoised"
