@@ -26,6 +26,8 @@ bench_e2e: end-to-end timing of `beltrami run` on synthetic 4-scan sets.
   --sizes LIST    total points, e.g. 100k,1m,10m, or none (default 100k,1m)
   --threads LIST  thread counts (default 1,2)
   --bunny         also time configs/bunny.yaml
+  --config FILE   also time this config (repeatable; its first job is reported)
+  --normals M     pca or robust: run every set with normals.method M (default: the config's)
   --work DIR      where sets and outputs go (default target/bench)
   --bin FILE      the beltrami binary (default target/release/beltrami)";
 
@@ -36,6 +38,8 @@ fn main() -> Result<()> {
     let mut sizes = vec![100_000usize, 1_000_000];
     let mut threads = vec![1usize, 2];
     let mut bunny = false;
+    let mut configs: Vec<PathBuf> = Vec::new();
+    let mut normals: Option<String> = None;
     let mut work = PathBuf::from("target/bench");
     let mut bin = PathBuf::from("target/release/beltrami");
     let mut args = std::env::args().skip(1);
@@ -57,6 +61,8 @@ fn main() -> Result<()> {
                     .collect::<Result<_>>()?
             }
             "--bunny" => bunny = true,
+            "--config" => configs.push(value()?.into()),
+            "--normals" => normals = Some(value()?),
             "--work" => work = value()?.into(),
             "--bin" => bin = value()?.into(),
             "-h" | "--help" => {
@@ -96,24 +102,49 @@ fn main() -> Result<()> {
                 t.elapsed().as_secs_f64()
             );
         }
-        bench(
-            &bin,
-            &config,
-            &format!("cad, 4 views, {}", label(n)),
-            &threads,
-            &dir,
-        )?;
+        let config = with_normals(&config, normals.as_deref())?;
+        let name = format!("cad, 4 views, {}", label(n));
+        bench(&bin, &config, &name, &threads, &dir)?;
     }
     if bunny {
-        bench(
-            &bin,
-            Path::new("configs/bunny.yaml"),
-            "bunny (10 scans)",
-            &threads,
-            &work.join("bunny"),
-        )?;
+        configs.insert(0, "configs/bunny.yaml".into());
+    }
+    for c in &configs {
+        let name = c
+            .file_stem()
+            .map_or("config".into(), |s| s.to_string_lossy().to_string());
+        let variant = with_normals(c, normals.as_deref())?;
+        let result = bench(&bin, &variant, &name, &threads, &work.join(&name));
+        if variant != *c {
+            std::fs::remove_file(&variant)?;
+        }
+        result?;
     }
     Ok(())
+}
+
+/// A copy of `config` (beside it, so its relative paths still hold) whose top-level
+/// `params:` also sets `normals.method`, or `config` itself.
+fn with_normals(config: &Path, method: Option<&str>) -> Result<PathBuf> {
+    let Some(m) = method else {
+        return Ok(config.to_path_buf());
+    };
+    let text = std::fs::read_to_string(config)?;
+    if !text.lines().any(|l| l == "params:") {
+        bail!(
+            "{}: no top-level `params:` line to extend",
+            config.display()
+        );
+    }
+    let out = text.replacen(
+        "\nparams:\n",
+        &format!("\nparams:\n  normals: {{ method: {m} }}\n"),
+        1,
+    );
+    let stem = config.file_stem().unwrap_or_default().to_string_lossy();
+    let path = config.with_file_name(format!(".{stem}-normals-{m}.yaml"));
+    std::fs::write(&path, out)?;
+    Ok(path)
 }
 
 fn bench(bin: &Path, config: &Path, name: &str, threads: &[usize], dir: &Path) -> Result<()> {
