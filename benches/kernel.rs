@@ -17,10 +17,6 @@ fn main() {
 /// Target points updated per benchmark sample.
 const POINTS: usize = 256;
 
-fn kernel(channels: usize) -> KernelBench {
-    kernel_with(channels, NormalMethod::Pca)
-}
-
 fn kernel_with(channels: usize, normals: NormalMethod) -> KernelBench {
     let shape = Shape::Sphere {
         centre: [0.0; 3],
@@ -50,10 +46,15 @@ fn kernel_with(channels: usize, normals: NormalMethod) -> KernelBench {
     KernelBench::new(&inputs, &[0], &params).expect("kernel set-up")
 }
 
-/// One point-update at n channels (defaults: consensus, grid 21, window 7, linear).
+/// One point-update at n channels (defaults but PCA normals: consensus, grid 21, window
+/// 7, linear).
 #[divan::bench(args = [1, 4, 10], sample_count = 40)]
 fn point_update(bencher: Bencher, channels: usize) {
-    let mut k = kernel(channels);
+    updates(bencher, kernel_with(channels, NormalMethod::Pca));
+}
+
+/// Updates `POINTS` target points spread over the set per sample.
+fn updates(bencher: Bencher, mut k: KernelBench) {
     let step = (k.len() / POINTS).max(1);
     bencher
         .counter(divan::counter::ItemsCount::new(POINTS))
@@ -66,20 +67,10 @@ fn point_update(bencher: Bencher, channels: usize) {
         });
 }
 
-/// The same with `normals.method: robust` (the forward search of `normals`).
+/// The same with `normals.method: robust` (the default; the forward search of `normals`).
 #[divan::bench(args = [1, 4, 10], sample_count = 40)]
 fn point_update_robust(bencher: Bencher, channels: usize) {
-    let mut k = kernel_with(channels, NormalMethod::Robust);
-    let step = (k.len() / POINTS).max(1);
-    bencher
-        .counter(divan::counter::ItemsCount::new(POINTS))
-        .bench_local(|| {
-            let mut acc = 0.0;
-            for i in 0..POINTS {
-                acc += k.update((i * step) % k.len())[0];
-            }
-            black_box(acc)
-        });
+    updates(bencher, kernel_with(channels, NormalMethod::Robust));
 }
 
 /// Samples as the pipeline sees them: `n` points uniform in the disk of

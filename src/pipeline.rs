@@ -175,6 +175,15 @@ pub struct Outcome {
     pub report: DenoiseReport,
 }
 
+/// `Err(Cancelled)` once the observer asks to stop.
+fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
+    if observer.cancelled() {
+        Err(PipelineError::Cancelled)
+    } else {
+        Ok(())
+    }
+}
+
 /// Everything fixed for a job before the iterations: trees, σ, scales, lists.
 struct Setup {
     sigma: f64,
@@ -220,9 +229,7 @@ fn setup(
         })
         .collect::<Result<_, _>>()?;
     timings.trees_s = clock.elapsed().as_secs_f64();
-    if observer.cancelled() {
-        return Err(PipelineError::Cancelled);
-    }
+    go_on(observer)?;
 
     let clock = Instant::now();
     let (sigma, sigma_per_scan) = match params.noise_sigma {
@@ -260,15 +267,11 @@ fn setup(
         .iter()
         .flat_map(|s| s.points.iter().copied())
         .collect();
-    if observer.cancelled() {
-        return Err(PipelineError::Cancelled);
-    }
+    go_on(observer)?;
     let lists = build_lists(&all, &indexes, &offsets, &target_points, &scales);
     drop(indexes);
     timings.neighbors_s = clock.elapsed().as_secs_f64();
-    if observer.cancelled() {
-        return Err(PipelineError::Cancelled);
-    }
+    go_on(observer)?;
     Ok(Setup {
         sigma,
         sigma_per_scan,

@@ -222,24 +222,7 @@ impl LinearInterpolator {
         values: &mut [f64],
         present: &mut [bool],
     ) {
-        assert!(
-            xs.len() == ys.len() && xs.len() == hs.len(),
-            "xs, ys, hs must have the same length"
-        );
-        let nn = nb.checked_mul(nb).expect("nb * nb overflows");
-        assert!(
-            values.len() == nn && present.len() == nn,
-            "values and present must have nb * nb entries"
-        );
-        values.fill(0.0);
-        present.fill(false);
-
-        let scale = self.load(xs, ys, hs);
-        self.triangulate();
-        if self.real_triangles == 0 || nb == 0 || !spacing.is_finite() {
-            return;
-        }
-        self.rasterise(spacing, scale, nb, None, values, present);
+        self.interpolate(xs, ys, hs, spacing, nb, None, values, present);
     }
 
     /// [`Self::interpolate_block`] restricted to the nodes with `wanted[a * nb + b]`; the
@@ -261,14 +244,33 @@ impl LinearInterpolator {
         values: &mut [f64],
         present: &mut [bool],
     ) {
+        self.interpolate(xs, ys, hs, spacing, nb, Some(wanted), values, present);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn interpolate(
+        &mut self,
+        xs: &[f64],
+        ys: &[f64],
+        hs: &[f64],
+        spacing: f64,
+        nb: usize,
+        wanted: Option<&[bool]>,
+        values: &mut [f64],
+        present: &mut [bool],
+    ) {
         assert!(
             xs.len() == ys.len() && xs.len() == hs.len(),
             "xs, ys, hs must have the same length"
         );
         let nn = nb.checked_mul(nb).expect("nb * nb overflows");
         assert!(
-            values.len() == nn && present.len() == nn && wanted.len() == nn,
-            "values, present and wanted must have nb * nb entries"
+            values.len() == nn && present.len() == nn,
+            "values and present must have nb * nb entries"
+        );
+        assert!(
+            wanted.is_none_or(|w| w.len() == nn),
+            "wanted must have nb * nb entries"
         );
         values.fill(0.0);
         present.fill(false);
@@ -277,7 +279,7 @@ impl LinearInterpolator {
         if self.real_triangles == 0 || nb == 0 || !spacing.is_finite() {
             return;
         }
-        self.rasterise(spacing, scale, nb, Some(wanted), values, present);
+        self.rasterise(spacing, scale, nb, wanted, values, present);
     }
 
     /// Copies the finite samples into `pts`/`hts`, scaled by a power of two so that the

@@ -728,12 +728,10 @@ fn an_interrupted_batch_stops_cleanly_and_skip_existing_finishes_it() {
     }
 }
 
-#[test]
-fn an_interrupt_stops_a_long_computation_promptly() {
-    let tmp = tempfile::tempdir().unwrap();
-    // One long job: many iterations.
-    let (cfg, set) = batch(tmp.path(), 1, 2000);
-    let report = tmp.path().join("report.json");
+/// Starts one long job (many iterations) and waits until it is computing.
+fn long_run(tmp: &Path) -> (Child, PathBuf, Posed) {
+    let (cfg, set) = batch(tmp, 1, 2000);
+    let report = tmp.join("report.json");
     let mut child = spawn(&[
         "run",
         cfg.to_str().unwrap(),
@@ -742,6 +740,13 @@ fn an_interrupt_stops_a_long_computation_promptly() {
     ]);
     assert!(wait_for(&report, &mut child, |r| statuses(r)[0] == "running"));
     std::thread::sleep(Duration::from_millis(300));
+    (child, report, set)
+}
+
+#[test]
+fn an_interrupt_stops_a_long_computation_promptly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (child, report, set) = long_run(tmp.path());
     let start = Instant::now();
     signal(&child, "INT");
     let (code, err) = finish(child);
@@ -763,16 +768,7 @@ fn an_interrupt_stops_a_long_computation_promptly() {
 #[test]
 fn a_second_interrupt_leaves_no_temporaries() {
     let tmp = tempfile::tempdir().unwrap();
-    let (cfg, set) = batch(tmp.path(), 1, 2000);
-    let report = tmp.path().join("report.json");
-    let mut child = spawn(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--report",
-        report.to_str().unwrap(),
-    ]);
-    assert!(wait_for(&report, &mut child, |r| statuses(r)[0] == "running"));
-    std::thread::sleep(Duration::from_millis(300));
+    let (child, _report, set) = long_run(tmp.path());
     // Two signals back to back: whichever ends the run, nothing is left behind.
     signal(&child, "INT");
     signal(&child, "INT");
