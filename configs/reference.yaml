@@ -19,9 +19,10 @@ params:                           # defaults for every job; a job's own `params`
     iterations: 10                # number of Jacobi iterations (smoothing strength), 0 to 100000
     update: consensus             # own (the paper's: only the own scan evolves) | consensus (weighted mean over channels)
     consensus_heights: quadric    # other scans' centre heights in consensus: quadric (local fit) | interpolated (grid value)
-    fidelity: 0.2                 # weight λ ≥ 0 of the data term −λ(I − I⁰)
+    own_height: quadric           # the own scan's centre height with quadric heights: quadric (its fit) | point (the point itself)
+    fidelity: 0.3                 # weight λ ≥ 0 of the data term −λ(I − I⁰)
     tol: 0.0                      # stop early when max |δ| < tol · σ, ≥ 0; 0 never stops early
-    direction: normal             # normal (Eq. 11) | line_of_sight (along the ray from the scan's sensor)
+    direction: auto               # normal (Eq. 11) | line_of_sight (along the ray from the scan's sensor) | auto (line_of_sight where the pose's translation looks like the sensor)
   normals:
     method: robust                # robust (Fleishman et al. 2005, default) | pca (smallest covariance eigenvector)
     seed: 0                       # job seed for robust, 0 to 2^64 − 1

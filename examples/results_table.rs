@@ -28,7 +28,8 @@ use beltrami::mesh::{Mesh, MeshIndex};
 use beltrami::neighborhood::ScanIndex;
 use beltrami::normals::CovarianceAccumulator;
 use beltrami::params::{
-    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, Params, UpdateMode,
+    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params,
+    UpdateMode,
 };
 use beltrami::pipeline::{denoise, ScanInput, Silent};
 use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views};
@@ -67,7 +68,7 @@ against the ground truth, print a markdown table.
   --rays N          rays per side per sensor (default 120; 90 with --quick)
   --sigma MODE      true (noise_sigma = the true σ, default) or auto
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
-                    flow.{beta,dt,iterations,update,consensus_heights,fidelity,tol,
+                    flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
                     neighbors.{k_min,k_max,radius_sigmas}, grid.{size,window,interpolation},
                     normals.{method,inliers_only,subsets,threshold,seed}
@@ -388,7 +389,15 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
                 p.flow.direction = match v.as_str() {
                     "normal" => MoveDirection::Normal,
                     "line_of_sight" => MoveDirection::LineOfSight,
-                    _ => bail!("--set {k}: '{v}' is not normal or line_of_sight"),
+                    "auto" => MoveDirection::Auto,
+                    _ => bail!("--set {k}: '{v}' is not normal, line_of_sight or auto"),
+                }
+            }
+            "flow.own_height" => {
+                p.flow.own_height = match v.as_str() {
+                    "point" => OwnHeight::Point,
+                    "quadric" => OwnHeight::Quadric,
+                    _ => bail!("--set {k}: '{v}' is not point or quadric"),
                 }
             }
             "flow.consensus_heights" => {
@@ -1056,6 +1065,10 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
             MoveDirection::Normal => "normal",
             MoveDirection::LineOfSight => {
                 "line of sight (for merged: the first scan's sensor's, for every point)"
+            }
+            MoveDirection::Auto => {
+                "auto (line of sight for the single-view synthetic scans; along the normal for \
+                 the merged cloud, which fails the single-view test)"
             }
         },
         match h.params.flow.update {

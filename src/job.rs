@@ -197,6 +197,8 @@ pub struct ScanReport {
     pub pose: [f64; 16],
     /// Channel weight `ω_c` used in `consensus` (given, or `(σ / σ_c)²`).
     pub weight: f64,
+    /// Whether this scan's points moved along their line of sight (`flow.direction`).
+    pub line_of_sight: bool,
     /// σ_c given for this scan in the config.
     pub sigma_given: Option<f64>,
     /// `k_c` (Eq. 9).
@@ -813,6 +815,7 @@ pub fn run_job_with(
             dropped_non_finite: s.dropped_non_finite,
             pose: s.pose.to_row_major(),
             weight: report.weights[c],
+            line_of_sight: report.line_of_sight[c],
             sigma_given: s.sigma,
             k: report.scales.k_per_scan[c],
             r_kmin: report.scales.r_kmin_per_scan[c],

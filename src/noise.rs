@@ -454,7 +454,7 @@ pub fn normal_residual(
         hs.push(h);
         radius_sq = radius_sq.max(d2);
     }
-    let fitted = quadric::centre_height(xs, ys, hs, radius_sq.sqrt())?;
+    let fitted = quadric::quadric_centre_height(xs, ys, hs, radius_sq.sqrt())?;
     Some(-fitted)
 }
 

@@ -85,6 +85,17 @@ pub enum ConsensusHeights {
     Interpolated,
 }
 
+/// The own scan's centre height `H_own` in `consensus` mode with quadric heights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OwnHeight {
+    /// The point itself (`H_own = 0`): only the other scans' fits pull it.
+    Point,
+    /// The same guarded quadric fit as the other scans, of the own scan's samples (the
+    /// point among them); the point itself when the fit is refused.
+    Quadric,
+}
+
 /// The direction a point moves in (Eq. 11 moves along the normal).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -96,6 +107,11 @@ pub enum MoveDirection {
     /// sample lies on that line. Falls back to the normal at grazing angles
     /// (|cos| < 0.3 between the line of sight and the normal).
     LineOfSight,
+    /// `line_of_sight` for each scan that looks like one view from its pose's translation
+    /// (that point lies outside the scan's bounding box and the scan passes the noise
+    /// estimator's single-view test, `noise::single_view`), `normal` for the others (merged
+    /// clouds, scans in an object frame such as the Stanford bunny's).
+    Auto,
 }
 
 /// The flow itself (Eqs. 3–7, 11).
@@ -111,11 +127,13 @@ pub struct FlowParams {
     pub update: UpdateMode,
     /// Other scans' centre heights in `consensus`. Default `quadric`.
     pub consensus_heights: ConsensusHeights,
-    /// Fidelity weight λ ≥ 0 of the data term `−λ(I − I⁰)`. Default 0.2.
+    /// The own scan's centre height with quadric heights. Default `quadric`.
+    pub own_height: OwnHeight,
+    /// Fidelity weight λ ≥ 0 of the data term `−λ(I − I⁰)`. Default 0.3.
     pub fidelity: f64,
     /// Stop early when `max |δ| < tol · σ`. ≥ 0; 0 never stops early. Default 0.
     pub tol: f64,
-    /// Direction of each point's move. Default `normal`.
+    /// Direction of each point's move. Default `auto`.
     pub direction: MoveDirection,
 }
 
@@ -206,9 +224,10 @@ impl Default for Params {
                 iterations: 10,
                 update: UpdateMode::Consensus,
                 consensus_heights: ConsensusHeights::Quadric,
-                fidelity: 0.2,
+                own_height: OwnHeight::Quadric,
+                fidelity: 0.3,
                 tol: 0.0,
-                direction: MoveDirection::Normal,
+                direction: MoveDirection::Auto,
             },
             normals: NormalParams {
                 method: NormalMethod::Robust,

@@ -25,7 +25,8 @@ use crate::normals::{
     point_seed, robust_normal, CovarianceAccumulator, RobustScratch, UNSTABLE_PLANARITY,
 };
 use crate::params::{
-    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, Params, UpdateMode,
+    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params,
+    UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -146,6 +147,8 @@ pub struct DenoiseReport {
     pub sigma_per_scan: Vec<Option<f64>>,
     /// Channel weights `ω_c` used in `consensus`.
     pub weights: Vec<f64>,
+    /// Per scan: whether its points move along their line of sight (`flow.direction`).
+    pub line_of_sight: Vec<bool>,
     /// `r_kmin`, `R`, `k_c`.
     pub scales: Scales,
     /// Neighbour-list entries and their memory.
@@ -188,6 +191,7 @@ fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
 struct Setup {
     sigma: f64,
     sigma_per_scan: Vec<Option<f64>>,
+    line_of_sight: Vec<bool>,
     scales: Scales,
     offsets: Vec<usize>,
     target_points: Vec<(u32, u16)>,
@@ -232,13 +236,33 @@ fn setup(
     go_on(observer)?;
 
     let clock = Instant::now();
-    let (sigma, sigma_per_scan) = match params.noise_sigma {
-        NoiseSigma::Given(s) => (s, vec![None; scans.len()]),
+    let auto_direction = params.flow.direction == MoveDirection::Auto;
+    let (sigma, sigma_per_scan, single_view) = match params.noise_sigma {
+        NoiseSigma::Given(s) => {
+            let single_view = if auto_direction {
+                scans
+                    .iter()
+                    .map(|s| noise::single_view(&ray_residuals(s)))
+                    .collect()
+            } else {
+                vec![false; scans.len()]
+            };
+            (s, vec![None; scans.len()], single_view)
+        }
         NoiseSigma::Auto => {
             observer.phase("estimating noise");
             estimate_sigma(scans, &indexes, k_min)?
         }
     };
+    let line_of_sight = scans
+        .iter()
+        .zip(&single_view)
+        .map(|(s, &single)| match params.flow.direction {
+            MoveDirection::Normal => false,
+            MoveDirection::LineOfSight => true,
+            MoveDirection::Auto => single && sensor_placed_apart(s.sensor, s.points),
+        })
+        .collect();
     timings.sigma_s = clock.elapsed().as_secs_f64();
 
     observer.phase("neighbourhood scales");
@@ -275,6 +299,7 @@ fn setup(
     Ok(Setup {
         sigma,
         sigma_per_scan,
+        line_of_sight,
         scales,
         offsets,
         target_points,
@@ -294,6 +319,7 @@ pub fn denoise(
     let Setup {
         sigma,
         sigma_per_scan,
+        line_of_sight,
         scales,
         offsets,
         target_points,
@@ -304,7 +330,14 @@ pub fn denoise(
 
     observer.phase("iterating");
     let clock = Instant::now();
-    let flow = Flow::new(scans, params, &scales, sigma, &sigma_per_scan);
+    let flow = Flow::new(
+        scans,
+        params,
+        &scales,
+        sigma,
+        &sigma_per_scan,
+        &line_of_sight,
+    );
     let run = flow.run(all, &target_points, &lists, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
@@ -352,6 +385,7 @@ pub fn denoise(
             sigma,
             sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
             weights: flow_weights,
+            line_of_sight,
             sigma_per_scan,
             scales,
             neighbor_entries: lists.entries(),
@@ -367,31 +401,64 @@ pub fn denoise(
 /// Points sampled per scan for the σ estimate.
 const SIGMA_SAMPLES_PER_SCAN: usize = 20_000;
 
+/// Whether `sensor` is placed like a range sensor that took `points`: at least
+/// [`SENSOR_DISTANCE`] diagonals of their axis-aligned bounding box away from its centre.
+/// Object-frame scans whose pose translation is not the sensor fail it (the ten Stanford
+/// bunny scans: 0.36–0.54 diagonals), and so do scans taken from inside (a room); a sphere
+/// scanned from 3 radii passes (0.85), a sensor at 1 m from a 30 cm object easily.
+fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let centre = Vector3::from([0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])));
+    let diagonal = Vector3::from([0, 1, 2].map(|a| hi[a] - lo[a])).norm();
+    (Vector3::from(sensor) - centre).norm() >= SENSOR_DISTANCE * diagonal
+}
+
+/// Smallest sensor distance, in bounding-box diagonals, for `direction: auto`.
+const SENSOR_DISTANCE: f64 = 0.75;
+
+/// Depth residuals of a strided sample of the scan in its ray space (see `noise`).
+fn ray_residuals(s: &ScanInput<'_>) -> Vec<noise::RayResidual> {
+    let sample: Vec<usize> =
+        noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
+    match noise::RayView::new(s.points, s.sensor) {
+        Ok(view) => sample
+            .par_iter()
+            .map_init(noise::ResidualScratch::default, |scratch, &i| {
+                view.residual(i, noise::RAY_NEIGHBORS, scratch)
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
+            .collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// σ pooled and per scan, and per scan whether it passed the single-view test.
+#[allow(clippy::type_complexity)]
 fn estimate_sigma(
     scans: &[ScanInput<'_>],
     indexes: &[ScanIndex],
     k_min: usize,
-) -> Result<(f64, Vec<Option<f64>>), PipelineError> {
+) -> Result<(f64, Vec<Option<f64>>, Vec<bool>), PipelineError> {
     let k = noise::residual_neighbors(k_min);
     let mut pooled = Vec::new();
     let mut per_scan = Vec::with_capacity(scans.len());
+    let mut single = Vec::with_capacity(scans.len());
     for (s, index) in scans.iter().zip(indexes) {
         let sample: Vec<usize> =
             noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
-        // Depth residuals in the scan's ray space (see `noise`).
-        let residuals: Vec<noise::RayResidual> = match noise::RayView::new(s.points, s.sensor) {
-            Ok(view) => sample
-                .par_iter()
-                .map_init(noise::ResidualScratch::default, |scratch, &i| {
-                    view.residual(i, noise::RAY_NEIGHBORS, scratch)
-                })
-                .collect::<Vec<_>>()
-                .into_iter()
-                .flatten()
-                .collect(),
-            Err(_) => Vec::new(),
-        };
-        let mut kept = if !noise::single_view(&residuals) {
+        let residuals = ray_residuals(s);
+        let single_view = noise::single_view(&residuals);
+        single.push(single_view);
+        let mut kept = if !single_view {
             // No usable ray space (a merged cloud, a wrong sensor position): residuals
             // along the PCA normal, leverage-corrected.
             let scale = noise::normal_scale(k);
@@ -413,7 +480,7 @@ fn estimate_sigma(
     let sigma = noise::sigma_of(&mut pooled)
         .filter(|s| *s > 0.0 && s.is_finite())
         .ok_or(PipelineError::SigmaEstimate)?;
-    Ok((sigma, per_scan))
+    Ok((sigma, per_scan, single))
 }
 
 fn compute_scales(
@@ -532,6 +599,8 @@ struct Flow {
     radius: f64,
     sigma: f64,
     sensors: Vec<Vector3<f64>>,
+    /// Per scan: move its points along their line of sight (resolved `flow.direction`).
+    line_of_sight: Vec<bool>,
     weights: Vec<f64>,
     /// Splat bandwidth per scan: the scan's sample spacing `r_kmin(c) · √(π / k_min)`.
     bandwidth: Vec<f64>,
@@ -611,6 +680,7 @@ impl Flow {
         scales: &Scales,
         sigma: f64,
         sigma_per_scan: &[Option<f64>],
+        line_of_sight: &[bool],
     ) -> Self {
         let radius = scales.radius;
         let spacing = 2.0 * radius / (params.grid.size - 1) as f64;
@@ -623,6 +693,7 @@ impl Flow {
             radius,
             sigma,
             sensors: scans.iter().map(|s| Vector3::from(s.sensor)).collect(),
+            line_of_sight: line_of_sight.to_vec(),
             weights: scans
                 .iter()
                 .zip(sigma_per_scan)
@@ -954,7 +1025,12 @@ impl Flow {
             let ch = Channel { values, present };
             s.takes_part[c] = ch.takes_part(block);
             s.height[c] = if c == own {
-                Some(0.0)
+                // The own scan's fit includes the point itself; refused, the point stands.
+                let fit = (quadric_heights && flow.own_height == OwnHeight::Quadric)
+                    .then(|| quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius))
+                    .flatten()
+                    .filter(|h| h.abs() <= 3.0 * self.sigma);
+                Some(fit.unwrap_or(0.0))
             } else if quadric_heights {
                 quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius)
                     .filter(|h| h.abs() <= 3.0 * self.sigma)
@@ -1027,21 +1103,20 @@ impl Flow {
         // Fidelity: I_t = Δ_g I − λ (I − I⁰).
         let h0 = (p - Vector3::from(*origin)).dot(&est.normal);
         let delta = delta - flow.dt * flow.fidelity * h0;
-        let q = match flow.direction {
-            MoveDirection::Normal => p + delta * est.normal,
-            MoveDirection::LineOfSight => {
-                let sight = p - self.sensors[own];
-                let len = sight.norm();
-                let cos = if len > 0.0 {
-                    sight.dot(&est.normal) / len
-                } else {
-                    0.0
-                };
-                if cos.abs() >= MIN_SIGHT_COS {
-                    p + (delta / cos) * (sight / len)
-                } else {
-                    p + delta * est.normal
-                }
+        let q = if !self.line_of_sight[own] {
+            p + delta * est.normal
+        } else {
+            let sight = p - self.sensors[own];
+            let len = sight.norm();
+            let cos = if len > 0.0 {
+                sight.dot(&est.normal) / len
+            } else {
+                0.0
+            };
+            if cos.abs() >= MIN_SIGHT_COS {
+                p + (delta / cos) * (sight / len)
+            } else {
+                p + delta * est.normal
             }
         };
         if !(delta.is_finite() && q.iter().all(|v| v.is_finite())) {
@@ -1081,7 +1156,14 @@ impl KernelBench {
         params: &Params,
     ) -> Result<Self, PipelineError> {
         let st = setup(scans, targets, params, &Silent)?;
-        let flow = Flow::new(scans, params, &st.scales, st.sigma, &st.sigma_per_scan);
+        let flow = Flow::new(
+            scans,
+            params,
+            &st.scales,
+            st.sigma,
+            &st.sigma_per_scan,
+            &st.line_of_sight,
+        );
         let normals = st
             .target_points
             .iter()
@@ -1227,6 +1309,35 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// One noisy scan of a plane: with `own_height: quadric` the point's own scan averages
+    /// it with its neighbours, with `point` only the flow's grid Laplacian smooths it.
+    #[test]
+    fn own_quadric_height_smooths_a_single_scan_more_than_the_point() {
+        let mut rng = Rng::new(11);
+        let sigma = 0.003;
+        let mut pts = plane(Vector3::z(), Vector3::zeros(), 40, 0.01, &mut rng);
+        for p in &mut pts {
+            p[2] += sigma * rng.normal();
+        }
+        let rms = |own_height| {
+            let mut params = Params::default();
+            params.noise_sigma = NoiseSigma::Given(sigma);
+            params.flow.own_height = own_height;
+            let out = run_one(&pts, [0.0, 0.0, 1.0], &params);
+            let inner: Vec<f64> = out.positions[0]
+                .iter()
+                .filter(|p| p[0].abs() < 0.1 && p[1].abs() < 0.1)
+                .map(|p| p[2] * p[2])
+                .collect();
+            (inner.iter().sum::<f64>() / inner.len() as f64).sqrt() / sigma
+        };
+        let (point, quadric) = (rms(OwnHeight::Point), rms(OwnHeight::Quadric));
+        assert!(
+            quadric < 0.7 * point,
+            "rms/σ: point {point:.3}, quadric {quadric:.3}"
+        );
     }
 
     /// Fibonacci-lattice sample of a sphere of radius `rho` at the origin.
@@ -1375,13 +1486,24 @@ mod direction_tests {
                 pts.push([i as f64 * 0.01 - 0.15, j as f64 * 0.01 - 0.15, 0.0]);
             }
         }
-        let sensor = Vector3::new(0.8, 0.3, 1.0);
         let k = 15 * 30 + 15;
-        let p0 = Vector3::from(pts[k]);
-        let sight = (p0 - sensor).normalize();
-        let noisy = p0 + 0.004 * sight;
-        pts[k] = [noisy.x, noisy.y, noisy.z];
-        for direction in [MoveDirection::Normal, MoveDirection::LineOfSight] {
+        let far = Vector3::new(0.8, 0.3, 1.0);
+        // Within 0.75 bounding-box diagonals (0.31) of the scan: not taken for a sensor.
+        let near = Vector3::new(0.1, 0.05, 0.1);
+        // (direction, pose translation, whether the point must move along its line of sight)
+        let cases = [
+            (MoveDirection::Normal, far, false),
+            (MoveDirection::LineOfSight, far, true),
+            (MoveDirection::Auto, far, true),
+            (MoveDirection::Auto, near, false),
+        ];
+        for (direction, sensor, along_sight) in cases {
+            let mut pts = pts.clone();
+            let p0 = Vector3::from(pts[k]);
+            // The sample is off along the ray from the sensor that really took it.
+            let sight = (p0 - far).normalize();
+            let noisy = p0 + 0.004 * sight;
+            pts[k] = [noisy.x, noisy.y, noisy.z];
             let mut params = Params::default();
             params.noise_sigma = NoiseSigma::Given(0.004);
             params.flow.iterations = 5;
@@ -1395,6 +1517,7 @@ mod direction_tests {
                 sigma: None,
             }];
             let out = denoise(&scans, &[0], &params, &Silent).unwrap();
+            assert_eq!(out.report.line_of_sight, vec![along_sight], "{direction:?}");
             let q = Vector3::from(out.positions[0][k]);
             assert!(
                 q.z.abs() < 0.5 * noisy.z.abs(),
@@ -1402,11 +1525,15 @@ mod direction_tests {
                 noisy.z,
                 q.z
             );
-            let off_ray = (q - sensor).cross(&sight).norm();
+            let off_ray = (q - sensor).cross(&(p0 - sensor).normalize()).norm();
             let sideways = ((q - noisy).x.powi(2) + (q - noisy).y.powi(2)).sqrt();
-            match direction {
-                MoveDirection::LineOfSight => assert!(off_ray < 1e-9, "off the ray by {off_ray}"),
-                MoveDirection::Normal => assert!(sideways < 1e-4, "moved sideways by {sideways}"),
+            if along_sight {
+                assert!(off_ray < 1e-9, "{direction:?}: off the ray by {off_ray}");
+            } else {
+                assert!(
+                    sideways < 1e-4,
+                    "{direction:?}: moved sideways by {sideways}"
+                );
             }
         }
     }

@@ -4,9 +4,11 @@
 //! `h = a₀ + a₁x + a₂y + a₃x² + a₄xy + a₅y²` of that scan's samples in the
 //! point's local frame (design step 9, follow-up): plane fits shrink curved
 //! shapes, unguarded fits throw points away. The guard asks for samples on
-//! every side of the centre and a well-conditioned system.
+//! every side of the centre and a well-conditioned system; [`centre_height`]
+//! also bounds the fit's leverage at the centre and falls back to a plane fit
+//! when the quadric's is too high.
 
-use nalgebra::{Matrix6, Vector6};
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
 /// Fewest samples a fit accepts (six unknowns and some redundancy).
 pub const MIN_SAMPLES: usize = 8;
@@ -20,15 +22,38 @@ fn basis(x: f64, y: f64) -> Vector6<f64> {
     Vector6::new(1.0, x, y, x * x, x * y, y * y)
 }
 
+/// Largest leverage accepted at the centre: the fitted height's noise variance
+/// `σ² · φ(0)ᵀ(AᵀA)⁻¹φ(0)` may not exceed one sample's. Samples bunched on a
+/// few scan lines (grazing views) can pass the conditioning guard and still
+/// give leverages of 10–1000; fed back through the iterations, such fits let
+/// noiseless points drift by several σ (measured on the CAD part seen at 20°,
+/// far from edges: up to 3.9 σ without the bound, at most 0.37 σ with it).
+pub const MAX_LEVERAGE: f64 = 1.0;
+
 /// Fitted height at the origin, or `None` when the guard fails: fewer than
 /// [`MIN_SAMPLES`] samples, a quadrant around the origin without samples,
-/// or an ill-conditioned system. `scale` (about the neighbourhood radius)
-/// normalises the coordinates.
+/// or an ill-conditioned system. When the quadric passes those checks but its
+/// leverage at the origin exceeds [`MAX_LEVERAGE`], the plane
+/// `h = a₀ + a₁x + a₂y` through the same samples is used if its leverage is
+/// within the bound. `scale` (about the neighbourhood radius) normalises the
+/// coordinates.
 pub fn centre_height(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64) -> Option<f64> {
-    fit(xs, ys, hs, scale, None)
+    match quadric_fit(xs, ys, hs, scale, None)? {
+        Fit { height, leverage } if leverage <= MAX_LEVERAGE => Some(height),
+        _ => plane_fit(xs, ys, hs, scale)
+            .filter(|f| f.leverage <= MAX_LEVERAGE)
+            .map(|f| f.height),
+    }
 }
 
-/// As [`centre_height`], leaving out sample `skip` (for residual-based noise estimates).
+/// The quadric's centre height under the sample and conditioning guards only (no
+/// leverage bound, no plane fallback): for residual-based noise estimates,
+/// whose leverage correction is their own.
+pub fn quadric_centre_height(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64) -> Option<f64> {
+    quadric_fit(xs, ys, hs, scale, None).map(|f| f.height)
+}
+
+/// As [`quadric_centre_height`], leaving out sample `skip` (for residual-based noise estimates).
 pub fn centre_height_without(
     xs: &[f64],
     ys: &[f64],
@@ -36,10 +61,16 @@ pub fn centre_height_without(
     scale: f64,
     skip: usize,
 ) -> Option<f64> {
-    fit(xs, ys, hs, scale, Some(skip))
+    quadric_fit(xs, ys, hs, scale, Some(skip)).map(|f| f.height)
 }
 
-fn fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> Option<f64> {
+/// A fitted centre height and its leverage `φ(0)ᵀ(AᵀA)⁻¹φ(0)`.
+struct Fit {
+    height: f64,
+    leverage: f64,
+}
+
+fn quadric_fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> Option<Fit> {
     if xs.len() < MIN_SAMPLES + usize::from(skip.is_some()) || scale.is_nan() || scale <= 0.0 {
         return None;
     }
@@ -72,8 +103,26 @@ fn fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> O
         return None;
     }
     let coef = chol.solve(&atb);
-    let h = coef[0] * scale;
-    h.is_finite().then_some(h)
+    let height = coef[0] * scale;
+    let leverage = chol.solve(&Vector6::x())[0];
+    height.is_finite().then_some(Fit { height, leverage })
+}
+
+/// Least-squares plane through the samples, at the origin (no quadrant rule:
+/// only called on samples the quadric's guard accepted).
+fn plane_fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64) -> Option<Fit> {
+    let inv = 1.0 / scale;
+    let mut ata = Matrix3::<f64>::zeros();
+    let mut atb = Vector3::<f64>::zeros();
+    for i in 0..xs.len() {
+        let phi = Vector3::new(1.0, xs[i] * inv, ys[i] * inv);
+        ata += phi * phi.transpose();
+        atb += phi * (hs[i] * inv);
+    }
+    let chol = ata.cholesky()?;
+    let height = chol.solve(&atb)[0] * scale;
+    let leverage = chol.solve(&Vector3::x())[0];
+    height.is_finite().then_some(Fit { height, leverage })
 }
 
 #[cfg(test)]
@@ -110,6 +159,61 @@ mod tests {
         let pick = |v: &[f64]| keep.iter().map(|&i| v[i]).collect::<Vec<_>>();
         assert!(centre_height(&pick(&xs), &pick(&ys), &pick(&hs), 1.0).is_none());
         assert!(centre_height(&xs[..5], &ys[..5], &hs[..5], 1.0).is_none());
+    }
+
+    /// Samples on two scan lines (a grazing view) and two stragglers just off them: the
+    /// quadric passes the quadrant and conditioning guards, but its `y²` term rests on the
+    /// stragglers' tiny offsets and its leverage at the centre is about 33, so the plane
+    /// through the same samples is used.
+    #[test]
+    fn high_leverage_quadric_falls_back_to_the_plane() {
+        let (mut xs, mut ys, mut hs) = (vec![0.1, -0.1], vec![0.32, -0.32], vec![]);
+        for y in [-0.3, 0.3] {
+            for i in -5..=5 {
+                xs.push(0.2 * i as f64);
+                ys.push(y);
+            }
+        }
+        let truth = |x: f64, y: f64| 0.1 + 0.2 * x - 0.1 * y;
+        for i in 0..xs.len() {
+            // Both stragglers high, the lines' samples alternately high and low.
+            let wiggle = if i < 2 || i % 2 == 0 { 0.01 } else { -0.01 };
+            hs.push(truth(xs[i], ys[i]) + wiggle);
+        }
+        let quadric = quadric_fit(&xs, &ys, &hs, 1.0, None).unwrap();
+        assert!(
+            quadric.leverage > 10.0 * MAX_LEVERAGE,
+            "leverage {}",
+            quadric.leverage
+        );
+        let plane = plane_fit(&xs, &ys, &hs, 1.0).unwrap();
+        assert!(
+            plane.leverage <= MAX_LEVERAGE,
+            "plane leverage {}",
+            plane.leverage
+        );
+        let h = centre_height(&xs, &ys, &hs, 1.0).unwrap();
+        assert_eq!(h, plane.height);
+        assert!((h - 0.1).abs() < 0.01, "plane {h}");
+        assert!(
+            (quadric.height - 0.1).abs() > 0.01,
+            "quadric {}",
+            quadric.height
+        );
+        // The noise estimators' fit is the quadric's, unbounded.
+        assert_eq!(
+            quadric_centre_height(&xs, &ys, &hs, 1.0),
+            Some(quadric.height)
+        );
+    }
+
+    #[test]
+    fn leverage_of_a_well_spread_fit_is_small() {
+        let (xs, ys, hs) = samples(|x, y| x + y);
+        let fit = quadric_fit(&xs, &ys, &hs, 1.0, None).unwrap();
+        // 49 samples on a 7 × 7 grid: about 6 / 49 on average, a little more at the centre.
+        assert!(fit.leverage < 0.3, "leverage {}", fit.leverage);
+        assert_eq!(centre_height(&xs, &ys, &hs, 1.0), Some(fit.height));
     }
 
     #[test]

@@ -32,7 +32,7 @@ use serde_saphyr::{Location, Spanned};
 use crate::io::conf::{self, ConfError};
 use crate::params::{
     ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod,
-    Params, UpdateMode,
+    OwnHeight, Params, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -487,6 +487,7 @@ const FLOW_KEYS: &[&str] = &[
     "iterations",
     "update",
     "consensus_heights",
+    "own_height",
     "fidelity",
     "tol",
     "direction",
@@ -984,6 +985,15 @@ impl Checker {
                     "flow.consensus_heights",
                     read_consensus_heights,
                     |p, v| p.flow.consensus_heights = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "own_height",
+                    "flow.own_height",
+                    read_own_height,
+                    |p, v| p.flow.own_height = v,
                 );
                 self.param(
                     l,
@@ -1906,6 +1916,14 @@ fn read_consensus_heights(cx: &mut Checker, node: &Node, path: &str) -> Option<C
     )
 }
 
+fn read_own_height(cx: &mut Checker, node: &Node, path: &str) -> Option<OwnHeight> {
+    cx.read_enum(
+        node,
+        path,
+        &[("point", OwnHeight::Point), ("quadric", OwnHeight::Quadric)],
+    )
+}
+
 fn read_direction(cx: &mut Checker, node: &Node, path: &str) -> Option<MoveDirection> {
     cx.read_enum(
         node,
@@ -1913,6 +1931,7 @@ fn read_direction(cx: &mut Checker, node: &Node, path: &str) -> Option<MoveDirec
         &[
             ("normal", MoveDirection::Normal),
             ("line_of_sight", MoveDirection::LineOfSight),
+            ("auto", MoveDirection::Auto),
         ],
     )
 }
