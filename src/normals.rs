@@ -162,9 +162,19 @@ pub struct RobustScratch {
 }
 
 impl RobustScratch {
-    /// Indices (into the last call's `pts`) of the final inlier set, in order of residual.
+    /// Indices (into the last call's `pts`) of the final inlier set, in no particular order.
     pub fn inliers(&self) -> &[u32] {
         &self.inliers
+    }
+}
+
+/// Moves the `k` smallest entries of `order` (by residual, then index: a total order, so
+/// the set is unique) to its front, in no particular order: a partial selection, not a
+/// full sort. The selection is deterministic, and `order` is always built in index order,
+/// so the sums later taken over the set are the same on every run and thread.
+fn smallest_first(order: &mut [(f64, u32)], k: usize) {
+    if k > 0 && k < order.len() {
+        order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     }
 }
 
@@ -268,8 +278,7 @@ pub fn robust_normal(
             .enumerate()
             .map(|(j, p)| (p.dot(&normal).abs(), j as u32)),
     );
-    s.order
-        .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    smallest_first(&mut s.order, start);
     s.inliers.clear();
     s.inliers.extend(s.order[..start].iter().map(|o| o.1));
     let mut planarity = 0.0;
@@ -293,9 +302,7 @@ pub fn robust_normal(
                 .enumerate()
                 .map(|(j, p)| ((p - c).dot(&normal).abs(), j as u32)),
         );
-        s.order
-            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let within = s.order.iter().take_while(|o| o.0 <= limit).count().max(3);
+        let within = s.order.iter().filter(|o| o.0 <= limit).count().max(3);
         // Grow by at most half the current set per round, so that one bad
         // plane cannot swallow the other side of an edge at once.
         let next = within
@@ -304,6 +311,7 @@ pub fn robust_normal(
         if next == s.inliers.len() {
             break;
         }
+        smallest_first(&mut s.order, next);
         s.inliers.clear();
         s.inliers.extend(s.order[..next].iter().map(|o| o.1));
     }
