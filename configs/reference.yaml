@@ -14,7 +14,7 @@ params:                           # defaults for every job; a job's own `params`
     window: 7                     # patch window W = 2w + 1 (Eq. 1), odd, ≤ size − 4
     interpolation: linear         # resampling onto the grid: linear (Delaunay, reference) | splat (Gaussian)
   flow:
-    beta: 2.0                     # dimensionless edge weight β (Eq. 3), ≥ 0
+    beta: 6.0                     # dimensionless edge weight β (Eq. 3), ≥ 0
     dt: 0.25                      # time step in grid units, in (0, 0.25]
     iterations: 10                # number of Jacobi iterations (smoothing strength), 0 to 100000
     update: consensus             # own (the paper's: only the own scan evolves) | consensus (weighted mean over channels)

@@ -117,7 +117,7 @@ pub enum MoveDirection {
 /// The flow itself (Eqs. 3–7, 11).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FlowParams {
-    /// Dimensionless edge weight β of Eq. 3 (`β_eff = β / s`). ≥ 0. Default 2.
+    /// Dimensionless edge weight β of Eq. 3 (`β_eff = β / s`). ≥ 0. Default 6.
     pub beta: f64,
     /// Time step in grid units. In (0, 0.25]. Default 0.25.
     pub dt: f64,
@@ -219,7 +219,7 @@ impl Default for Params {
                 interpolation: Interpolation::Linear,
             },
             flow: FlowParams {
-                beta: 2.0,
+                beta: 6.0,
                 dt: 0.25,
                 iterations: 10,
                 update: UpdateMode::Consensus,
