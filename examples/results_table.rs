@@ -1048,8 +1048,8 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         md,
         "- parameters: `Params::default()`, `noise_sigma` = {sigma_text}; overrides: \
          {overrides}. So: β {}, dt {}, {} iterations, fidelity {}, k_min {}, k_max {}, \
-         R = max({} σ, r_kmin), grid {}/{}, {} interpolation, {} normals, moves \
-         along the {}; alone and merged use `flow.update: {}`.",
+         R = max({} σ, r_kmin), grid {}/{}, {} interpolation, {} normals, own height {}, \
+         moves: {}; alone and merged use `flow.update: {}`.",
         h.params.flow.beta,
         h.params.flow.dt,
         h.params.flow.iterations,
@@ -1061,8 +1061,12 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         h.params.grid.window,
         format!("{:?}", h.params.grid.interpolation).to_lowercase(),
         format!("{:?}", h.params.normals.method).to_lowercase(),
+        match h.params.flow.own_height {
+            OwnHeight::Point => "point",
+            OwnHeight::Quadric => "quadric",
+        },
         match h.params.flow.direction {
-            MoveDirection::Normal => "normal",
+            MoveDirection::Normal => "along the normal",
             MoveDirection::LineOfSight => {
                 "line of sight (for merged: the first scan's sensor's, for every point)"
             }

@@ -20,10 +20,10 @@ fn eval_json(
     serde_json::from_slice(&bytes(json)).unwrap()
 }
 
-/// CAD part, 5 views, 1 % depth noise, seed 3: measured P2M factor 8.95 and
-/// RMS ratio 0.302 with the defaults of 2026-12-13, session 3 (6.2 and 0.375
-/// before the quadric own height, leverage bound and line-of-sight moves). The
-/// bounds leave about 20 % room for refactoring.
+/// CAD part, 5 views, 1 % depth noise, seed 3: measured P2M factor 9.57 and
+/// RMS ratio 0.285 with the defaults of 2026-12-13, session 3 (6.2 and 0.375
+/// before the quadric own height, leverage bound, line-of-sight moves and β 6).
+/// The bounds leave about 25 % room for refactoring.
 #[test]
 fn default_config_lowers_p2m_on_the_cad_part() {
     let dir = tempfile::tempdir().unwrap();
