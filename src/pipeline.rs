@@ -236,31 +236,28 @@ fn setup(
     go_on(observer)?;
 
     let clock = Instant::now();
-    let auto_direction = params.flow.direction == MoveDirection::Auto;
     let (sigma, sigma_per_scan, single_view) = match params.noise_sigma {
-        NoiseSigma::Given(s) => {
-            let single_view = if auto_direction {
-                scans
-                    .iter()
-                    .map(|s| noise::single_view(&ray_residuals(s)))
-                    .collect()
-            } else {
-                vec![false; scans.len()]
-            };
-            (s, vec![None; scans.len()], single_view)
-        }
+        NoiseSigma::Given(s) => (s, vec![None; scans.len()], None),
         NoiseSigma::Auto => {
             observer.phase("estimating noise");
-            estimate_sigma(scans, &indexes, k_min)?
+            let (sigma, per_scan, single) = estimate_sigma(scans, &indexes, k_min)?;
+            (sigma, per_scan, Some(single))
         }
     };
+    // The single-view test comes with the σ estimate; with σ given it is run only where
+    // `auto` needs it.
     let line_of_sight = scans
         .iter()
-        .zip(&single_view)
-        .map(|(s, &single)| match params.flow.direction {
+        .enumerate()
+        .map(|(c, s)| match params.flow.direction {
             MoveDirection::Normal => false,
             MoveDirection::LineOfSight => true,
-            MoveDirection::Auto => single && sensor_placed_apart(s.sensor, s.points),
+            MoveDirection::Auto => {
+                sensor_placed_apart(s.sensor, s.points)
+                    && single_view
+                        .as_ref()
+                        .map_or_else(|| noise::single_view(&ray_residuals(s)), |v| v[c])
+            }
         })
         .collect();
     timings.sigma_s = clock.elapsed().as_secs_f64();
