@@ -845,6 +845,12 @@ impl Flow {
         }
     }
 
+    /// A scan's centre height from its guarded quadric fit (`quadric::centre_height`),
+    /// refused beyond 3σ.
+    fn fitted_height(&self, xs: &[f64], ys: &[f64], hs: &[f64]) -> Option<f64> {
+        quadric::centre_height(xs, ys, hs, self.radius).filter(|h| h.abs() <= 3.0 * self.sigma)
+    }
+
     /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
     #[allow(clippy::too_many_arguments)]
     fn update_point(
@@ -979,8 +985,7 @@ impl Flow {
                 && !(bbox[0] <= -h1 && bbox[1] >= h1 && bbox[2] <= -h1 && bbox[3] >= h1)
             {
                 if quadric_heights {
-                    s.height[c] = quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius)
-                        .filter(|h| h.abs() <= 3.0 * self.sigma);
+                    s.height[c] = self.fitted_height(&s.xs, &s.ys, &s.hs);
                 }
                 continue;
             }
@@ -1024,13 +1029,11 @@ impl Flow {
             s.height[c] = if c == own {
                 // The own scan's fit includes the point itself; refused, the point stands.
                 let fit = (quadric_heights && flow.own_height == OwnHeight::Quadric)
-                    .then(|| quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius))
-                    .flatten()
-                    .filter(|h| h.abs() <= 3.0 * self.sigma);
+                    .then(|| self.fitted_height(&s.xs, &s.ys, &s.hs))
+                    .flatten();
                 Some(fit.unwrap_or(0.0))
             } else if quadric_heights {
-                quadric::centre_height(&s.xs, &s.ys, &s.hs, self.radius)
-                    .filter(|h| h.abs() <= 3.0 * self.sigma)
+                self.fitted_height(&s.xs, &s.ys, &s.hs)
             } else if s.takes_part[c] {
                 Some(values[block.centre()])
             } else {
