@@ -68,18 +68,12 @@ impl CovarianceAccumulator {
         let n = self.count as f64;
         let mean = self.sum / n;
         let cov = self.outer / n - mean * mean.transpose();
-        let eig = SymmetricEigen::new(cov);
-        let mut order = [0usize, 1, 2];
-        order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-        let (l0, l1) = (
-            eig.eigenvalues[order[0]].max(0.0),
-            eig.eigenvalues[order[1]],
-        );
-        let l2 = eig.eigenvalues[order[2]];
+        let (values, vector) = smallest_eigen(&cov);
+        let (l0, l1, l2) = (values[0].max(0.0), values[1], values[2]);
         if !(l1.is_finite() && l2.is_finite()) || l1 <= 1e-12 * l2.max(f64::MIN_POSITIVE) {
             return None;
         }
-        let mut normal: Vector3<f64> = eig.eigenvectors.column(order[0]).into_owned();
+        let mut normal = vector;
         let len = normal.norm();
         if !(len.is_finite() && len > 0.0) {
             return None;
@@ -93,6 +87,65 @@ impl CovarianceAccumulator {
             planarity: l0 / l1,
         })
     }
+}
+
+/// Eigenvalues (ascending) of a symmetric 3 × 3 matrix and an eigenvector of the smallest.
+///
+/// Closed form where it is accurate: the trigonometric eigenvalues (Smith 1961) and the
+/// vector as the longest cross product of two rows of `A − λ₀I`, whose error is about
+/// `ε·λ₂ / (λ₁ − λ₀)`; where the two smallest eigenvalues are closer than `1e-4·|λ₂|`,
+/// or the matrix is not finite, nalgebra's iterative solver. (The iterative solver alone
+/// was most of the cost of the robust normals' plane fits; see docs/performance.md.)
+fn smallest_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
+    closed_form_eigen(a).unwrap_or_else(|| iterative_eigen(a))
+}
+
+fn iterative_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
+    let eig = SymmetricEigen::new(*a);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&x, &y| eig.eigenvalues[x].total_cmp(&eig.eigenvalues[y]));
+    (
+        order.map(|k| eig.eigenvalues[k]),
+        eig.eigenvectors.column(order[0]).into_owned(),
+    )
+}
+
+fn closed_form_eigen(a: &Matrix3<f64>) -> Option<([f64; 3], Vector3<f64>)> {
+    let (a00, a11, a22) = (a[(0, 0)], a[(1, 1)], a[(2, 2)]);
+    let (a01, a02, a12) = (a[(0, 1)], a[(0, 2)], a[(1, 2)]);
+    let q = (a00 + a11 + a22) / 3.0;
+    let p1 = a01 * a01 + a02 * a02 + a12 * a12;
+    let (d0, d1, d2) = (a00 - q, a11 - q, a22 - q);
+    let p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1;
+    if !(p2.is_finite() && q.is_finite()) || p2 == 0.0 {
+        return None;
+    }
+    let p = (p2 / 6.0).sqrt();
+    // det((A − qI) / p) / 2 = cos 3φ.
+    let (b00, b11, b22, b01, b02, b12) = (d0 / p, d1 / p, d2 / p, a01 / p, a02 / p, a12 / p);
+    let det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
+        + b02 * (b01 * b12 - b11 * b02);
+    let phi = (0.5 * det).clamp(-1.0, 1.0).acos() / 3.0;
+    let l2 = q + 2.0 * p * phi.cos();
+    let l0 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let l1 = 3.0 * q - l2 - l0;
+    let mut values = [l0, l1, l2];
+    values.sort_by(f64::total_cmp);
+    let scale = values[0].abs().max(values[2].abs());
+    if !(values[1] - values[0] >= 1e-4 * scale) {
+        return None;
+    }
+    let lo = values[0];
+    let r0 = Vector3::new(a00 - lo, a01, a02);
+    let r1 = Vector3::new(a01, a11 - lo, a12);
+    let r2 = Vector3::new(a02, a12, a22 - lo);
+    let cands = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let norms = cands.map(|c| c.norm_squared());
+    let k = (0..3).fold(0, |b, k| if norms[k] > norms[b] { k } else { b });
+    if !(norms[k] > 0.0 && norms[k].is_finite()) {
+        return None;
+    }
+    Some((values, cands[k] / norms[k].sqrt()))
 }
 
 #[cfg(test)]
@@ -120,6 +173,44 @@ mod tests {
         let est = acc.pca_normal(&(-n)).unwrap();
         assert!((est.normal + n).norm() < 1e-9);
         assert!(est.planarity < 1e-9);
+    }
+
+    #[test]
+    fn closed_form_eigen_agrees_with_the_iterative_solver() {
+        let mut rng = crate::synthetic::Rng::new(9);
+        let mut closed = 0;
+        for k in 0..2000 {
+            // Random frames and spectra from isotropic to flat and to line-like.
+            let f = crate::frame::LocalFrame::from_normal(
+                Vector3::zeros(),
+                Vector3::new(
+                    rng.uniform() - 0.5,
+                    rng.uniform() - 0.5,
+                    rng.uniform() - 0.5,
+                )
+                .normalize(),
+            );
+            let l = [
+                rng.uniform() * 10f64.powi(-(k % 9)),
+                rng.uniform(),
+                1.0 + rng.uniform(),
+            ];
+            let (n, u, v) = (f.n, f.u, f.v);
+            let a = l[0] * n * n.transpose() + l[1] * u * u.transpose() + l[2] * v * v.transpose();
+            let (iv, ivec) = iterative_eigen(&a);
+            let (cv, cvec) = smallest_eigen(&a);
+            for i in 0..3 {
+                assert!(
+                    (iv[i] - cv[i]).abs() <= 1e-12 * iv[2].abs(),
+                    "{k}: {iv:?} {cv:?}"
+                );
+            }
+            if iv[1] - iv[0] >= 1e-3 * iv[2] {
+                assert!(ivec.dot(&cvec).abs() > 1.0 - 1e-10, "{k}: {ivec} {cvec}");
+            }
+            closed += usize::from(closed_form_eigen(&a).is_some());
+        }
+        assert!(closed > 1900, "closed form used {closed} of 2000 times");
     }
 
     #[test]
@@ -155,34 +246,60 @@ pub struct RobustParams {
 /// Reusable buffers for [`robust_normal`].
 #[derive(Debug, Default, Clone)]
 pub struct RobustScratch {
-    residuals: Vec<f64>,
-    order: Vec<(f64, u32)>,
+    /// Residuals of every neighbour as [`residual_key`]s.
+    keys: Vec<u64>,
+    /// Selection scratch.
+    tmp: Vec<u64>,
     inliers: Vec<u32>,
     pick: Vec<u32>,
 }
 
 impl RobustScratch {
-    /// Indices (into the last call's `pts`) of the final inlier set, in no particular order.
+    /// Indices (into the last call's `pts`) of the final inlier set, in index order.
     pub fn inliers(&self) -> &[u32] {
         &self.inliers
     }
 }
 
-/// Moves the `k` smallest entries of `order` (by residual, then index: a total order, so
-/// the set is unique) to its front, in no particular order: a partial selection, not a
-/// full sort. The selection is deterministic, and `order` is always built in index order,
-/// so the sums later taken over the set are the same on every run and thread.
-fn smallest_first(order: &mut [(f64, u32)], k: usize) {
-    if k > 0 && k < order.len() {
-        order.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    }
+/// A residual's magnitude as an integer key: the bits of a non-negative float order like
+/// the float itself (`total_cmp`), so selections compare integers.
+#[inline]
+fn residual_key(r: f64) -> u64 {
+    r.abs().to_bits()
 }
 
-/// Median of `v` (reordered in place); `v` must not be empty.
-fn median_in_place(v: &mut [f64]) -> f64 {
+/// Median of the residuals whose keys are `v` (reordered in place); `v` must not be empty.
+fn median_key(v: &mut [u64]) -> f64 {
     let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
+    let (_, m, _) = v.select_nth_unstable(mid);
+    f64::from_bits(*m)
+}
+
+/// Indices of the `k` smallest `keys` under the total order (key, index) — a unique set —
+/// into `out`, in index order, so the sums later taken over the set are the same on every
+/// run and thread. A partial selection (`select_nth_unstable`), not a sort.
+fn smallest_k(keys: &[u64], k: usize, tmp: &mut Vec<u64>, out: &mut Vec<u32>) {
+    out.clear();
+    if k >= keys.len() {
+        out.extend(0..keys.len() as u32);
+        return;
+    }
+    if k == 0 {
+        return;
+    }
+    tmp.clear();
+    tmp.extend_from_slice(keys);
+    let (below, &mut kth, _) = tmp.select_nth_unstable(k - 1);
+    // Keys equal to the k-th are taken in index order until the set has k.
+    let mut ties = k - below.iter().filter(|&&x| x < kth).count();
+    for (j, &x) in keys.iter().enumerate() {
+        if x < kth {
+            out.push(j as u32);
+        } else if x == kth && ties > 0 {
+            ties -= 1;
+            out.push(j as u32);
+        }
+    }
 }
 
 /// Smallest-eigenvalue direction of the second moment of `pts` about the
@@ -199,9 +316,7 @@ fn fit_plane(
     if through_origin {
         let n = acc.count as f64;
         let m = acc.outer / n;
-        let eig = SymmetricEigen::new(m);
-        let k = eig.eigenvalues.imin();
-        let normal: Vector3<f64> = eig.eigenvectors.column(k).into_owned();
+        let (_, normal) = smallest_eigen(&m);
         let len = normal.norm();
         (len > 0.0 && len.is_finite()).then(|| (normal / len, Vector3::zeros(), 0.0))
     } else {
@@ -262,9 +377,10 @@ pub fn robust_normal(
                 None => continue,
             }
         };
-        s.residuals.clear();
-        s.residuals.extend(pts.iter().map(|p| p.dot(&normal).abs()));
-        let score = median_in_place(&mut s.residuals);
+        s.tmp.clear();
+        s.tmp
+            .extend(pts.iter().map(|p| residual_key(p.dot(&normal))));
+        let score = median_key(&mut s.tmp);
         if best.is_none_or(|(b, _)| score < b) {
             best = Some((score, normal));
         }
@@ -272,15 +388,10 @@ pub fn robust_normal(
     let (_, mut normal) = best?;
     // 2. Forward search: grow the inlier set in order of residual.
     let start = (m + 1).max(6).min(n);
-    s.order.clear();
-    s.order.extend(
-        pts.iter()
-            .enumerate()
-            .map(|(j, p)| (p.dot(&normal).abs(), j as u32)),
-    );
-    smallest_first(&mut s.order, start);
-    s.inliers.clear();
-    s.inliers.extend(s.order[..start].iter().map(|o| o.1));
+    s.keys.clear();
+    s.keys
+        .extend(pts.iter().map(|p| residual_key(p.dot(&normal))));
+    smallest_k(&s.keys, start, &mut s.tmp, &mut s.inliers);
     let mut planarity = 0.0;
     for _ in 0..12 {
         let Some((nrm, c, pl)) = fit_plane(pts, &s.inliers, false) else {
@@ -288,21 +399,20 @@ pub fn robust_normal(
         };
         normal = nrm;
         planarity = pl;
-        s.residuals.clear();
-        s.residuals.extend(
-            s.inliers
-                .iter()
-                .map(|&j| (pts[j as usize] - c).dot(&normal).abs()),
-        );
-        let med = median_in_place(&mut s.residuals);
+        s.keys.clear();
+        s.keys
+            .extend(pts.iter().map(|p| residual_key((p - c).dot(&normal))));
+        s.tmp.clear();
+        s.tmp.extend(s.inliers.iter().map(|&j| s.keys[j as usize]));
+        let med = median_key(&mut s.tmp);
         let limit = (params.threshold * 1.4826 * med).max(sigma);
-        s.order.clear();
-        s.order.extend(
-            pts.iter()
-                .enumerate()
-                .map(|(j, p)| ((p - c).dot(&normal).abs(), j as u32)),
-        );
-        let within = s.order.iter().filter(|o| o.0 <= limit).count().max(3);
+        let within = if limit >= 0.0 {
+            let lk = limit.to_bits();
+            s.keys.iter().filter(|&&x| x <= lk).count()
+        } else {
+            0
+        }
+        .max(3);
         // Grow by at most half the current set per round, so that one bad
         // plane cannot swallow the other side of an edge at once.
         let next = within
@@ -311,9 +421,7 @@ pub fn robust_normal(
         if next == s.inliers.len() {
             break;
         }
-        smallest_first(&mut s.order, next);
-        s.inliers.clear();
-        s.inliers.extend(s.order[..next].iter().map(|o| o.1));
+        smallest_k(&s.keys, next, &mut s.tmp, &mut s.inliers);
     }
     if normal.dot(reference) < 0.0 {
         normal = -normal;
