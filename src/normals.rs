@@ -380,10 +380,16 @@ pub fn robust_normal(
         s.tmp.clear();
         s.tmp
             .extend(pts.iter().map(|p| residual_key(p.dot(&normal))));
-        let score = median_key(&mut s.tmp);
-        if best.is_none_or(|(b, _)| score < b) {
-            best = Some((score, normal));
+        // The median beats the best score iff more than half the keys lie below it:
+        // a count, cheaper than the selection, decides most candidates.
+        if let Some((b, _)) = best {
+            let bk = b.to_bits();
+            if s.tmp.iter().filter(|&&x| x < bk).count() <= s.tmp.len() / 2 {
+                continue;
+            }
         }
+        let score = median_key(&mut s.tmp);
+        best = Some((score, normal));
     }
     let (_, mut normal) = best?;
     // 2. Forward search: grow the inlier set in order of residual.
