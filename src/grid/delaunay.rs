@@ -60,6 +60,15 @@ use robust::{incircle, orient2d, Coord};
 /// Vertex id of the vertex at infinity (third vertex of every ghost triangle).
 const GHOST: u32 = u32::MAX;
 
+/// A triangle as the node walk reads it: vertices (scaled), heights, neighbours.
+#[derive(Clone, Copy, Debug)]
+struct WalkTri {
+    p: [Coord<f64>; 3],
+    h: [f64; 3],
+    n: [u32; 3],
+    ghost: bool,
+}
+
 /// One edge of a Bowyer–Watson cavity boundary.
 #[derive(Clone, Copy, Debug, Default)]
 struct BoundaryEdge {
@@ -100,6 +109,8 @@ pub struct LinearInterpolator {
     cells: Vec<u32>,
     counts: Vec<u32>,
     order: Vec<u32>,
+    /// The triangles in the node walk's layout (filled by `rasterise`).
+    walk: Vec<WalkTri>,
     /// Scaled node coordinates along one axis (identical for x and y).
     grid: Vec<f64>,
     /// Bounding box `[x0, x1, y0, y1]` of the scaled samples.
@@ -108,6 +119,8 @@ pub struct LinearInterpolator {
     last: u32,
     epoch: u32,
     real_triangles: usize,
+    /// Triangle slots in use while triangulating (`tv`, `tn`, `mark` are pre-sized).
+    used: usize,
 }
 
 /// Shewchuk's error-bound constants (`ε = 2^-53`) for the first, floating-point stage.
@@ -347,6 +360,11 @@ impl LinearInterpolator {
         self.tn
             .extend_from_slice(&[[1, 2, 3], [3, 2, 0], [1, 3, 0], [2, 1, 0]]);
         self.mark.extend_from_slice(&[0; 4]);
+        // Every insertion adds exactly two triangles: at most 4 + 2(m − 3) slots.
+        self.tv.resize(2 * m, [0; 3]);
+        self.tn.resize(2 * m, [0; 3]);
+        self.mark.resize(2 * m, 0);
+        self.used = 4;
         for v in [
             &mut self.vstart,
             &mut self.vstart_stamp,
@@ -399,6 +417,9 @@ impl LinearInterpolator {
                 last = t;
             }
         }
+        self.tv.truncate(self.used);
+        self.tn.truncate(self.used);
+        self.mark.truncate(self.used);
         self.real_triangles = self.tv.iter().filter(|v| v[2] != GHOST).count();
         self.bbox = [x0, x1, y0, y1];
         self.last = last;
@@ -446,12 +467,12 @@ impl LinearInterpolator {
     #[cold]
     fn locate_scan(&self, p: Coord<f64>) -> Option<u32> {
         let pt = |v: u32| self.pts[v as usize];
-        let real = self.tv.iter().position(|&v| {
+        let real = self.tv[..self.used].iter().position(|&v| {
             v[2] != GHOST
                 && (0..3).all(|i| orient(pt(v[(i + 1) % 3]), pt(v[(i + 2) % 3]), p) >= 0.0)
         });
         let ghost = || {
-            self.tv
+            self.tv[..self.used]
                 .iter()
                 .position(|&v| v[2] == GHOST && orient(pt(v[0]), pt(v[1]), p) > 0.0)
         };
@@ -484,6 +505,7 @@ impl LinearInterpolator {
             vend_stamp,
             cavity,
             boundary,
+            used,
             ..
         } = self;
 
@@ -550,10 +572,8 @@ impl LinearInterpolator {
             let new = if k < k_cav {
                 cavity[k]
             } else {
-                tv.push([0; 3]);
-                tn.push([0; 3]);
-                mark.push(0);
-                (tv.len() - 1) as u32
+                *used += 1;
+                (*used - 1) as u32
             };
             let e = &mut boundary[k];
             e.new = new;
@@ -600,18 +620,60 @@ impl LinearInterpolator {
         self.grid.clear();
         self.grid
             .extend((0..nb).map(|a| ((a as f64 - c) * spacing) * scale));
+        // The walk reads one compact record per step (vertices, heights, neighbours).
+        let (pts, hts) = (&self.pts, &self.hts);
+        self.walk.clear();
+        self.walk
+            .extend(self.tv.iter().zip(&self.tn).map(|(&v, &n)| {
+                let ghost = v[2] == GHOST;
+                let at = |k: usize| {
+                    if ghost && k == 2 {
+                        (Coord { x: 0.0, y: 0.0 }, 0.0)
+                    } else {
+                        (pts[v[k] as usize], hts[v[k] as usize])
+                    }
+                };
+                let [(p0, h0), (p1, h1), (p2, h2)] = [at(0), at(1), at(2)];
+                WalkTri {
+                    p: [p0, p1, p2],
+                    h: [h0, h1, h2],
+                    n,
+                    ghost,
+                }
+            }));
         let [x0, x1, y0, y1] = self.bbox;
+        // Nodes outside the samples' bounding box (or non-finite) are outside the hull.
+        let inside = |lo: f64, hi: f64| {
+            let first = self.grid.iter().position(|&g| g >= lo && g <= hi);
+            let last = self.grid.iter().rposition(|&g| g >= lo && g <= hi);
+            first.zip(last).map(|(f, l)| (f, l + 1))
+        };
+        let (Some((ax0, ax1)), Some((by0, by1))) = (inside(x0, x1), inside(y0, y1)) else {
+            return;
+        };
         let mut t = self.last;
-        for a in 0..nb {
+        for a in ax0..ax1 {
             let x = self.grid[a];
-            // Outside the samples' bounding box (or non-finite): outside the hull.
             if !(x >= x0 && x <= x1) {
                 continue;
             }
-            for i in 0..nb {
-                let b = if a % 2 == 0 { i } else { nb - 1 - i };
+            // This row's wanted nodes inside the box: their span, and whether it has gaps.
+            let row = wanted.map(|w| &w[a * nb..(a + 1) * nb]);
+            let (mut lo, mut hi) = (by0, by1);
+            if let Some(r) = row {
+                while lo < hi && !r[lo] {
+                    lo += 1;
+                }
+                while hi > lo && !r[hi - 1] {
+                    hi -= 1;
+                }
+            }
+            let gaps = row.is_some_and(|r| r[lo..hi].contains(&false));
+            for i in 0..hi - lo {
+                let b = if a % 2 == 0 { lo + i } else { hi - 1 - i };
+                // by0..by1 holds exactly the nodes inside the box (the grid is monotone).
                 let y = self.grid[b];
-                if !(y >= y0 && y <= y1) || wanted.is_some_and(|w| !w[a * nb + b]) {
+                if gaps && row.is_some_and(|r| !r[b]) {
                     continue;
                 }
                 let (tri, w) = self.locate_node(Coord { x, y }, t);
@@ -619,8 +681,7 @@ impl LinearInterpolator {
                 let Some([w0, w1, w2]) = w else {
                     continue;
                 };
-                let v = self.tv[t as usize];
-                let h = v.map(|i| self.hts[i as usize]);
+                let h = self.walk[t as usize].h;
                 if let Some(val) = barycentric(w0, w1, w2, h[0], h[1], h[2]) {
                     values[a * nb + b] = val;
                     present[a * nb + b] = true;
@@ -634,22 +695,20 @@ impl LinearInterpolator {
     /// ghost triangle (`None`: `q` is outside the hull).
     #[inline]
     fn locate_node(&self, q: Coord<f64>, start: u32) -> (u32, Option<[f64; 3]>) {
-        let pts = &self.pts[..];
+        let walk = &self.walk[..];
         let mut t = start as usize;
-        let limit = 4 * self.tv.len() + 16;
+        let limit = 4 * walk.len() + 16;
         for _ in 0..limit {
-            let v = self.tv[t];
-            let n = self.tn[t];
-            let a = pts[v[0] as usize];
-            let b = pts[v[1] as usize];
-            if v[2] == GHOST {
+            let tri = &walk[t];
+            let [a, b, c] = tri.p;
+            let n = tri.n;
+            if tri.ghost {
                 if orient(a, b, q) > 0.0 {
                     return (t as u32, None);
                 }
                 t = n[2] as usize;
                 continue;
             }
-            let c = pts[v[2] as usize];
             let w0 = orient(b, c, q);
             if w0 < 0.0 {
                 t = n[0] as usize;
@@ -704,6 +763,13 @@ const POINTS_PER_CELL: f64 = 2.0;
 /// always finite. `None` for a degenerate (zero-weight) configuration.
 #[inline]
 fn barycentric(w0: f64, w1: f64, w2: f64, h0: f64, h1: f64, h2: f64) -> Option<f64> {
+    if w0 != 0.0 && w1 != 0.0 && w2 != 0.0 {
+        let inv = 1.0 / (w0 + w1 + w2);
+        let val = (w0 * inv) * h0 + (w1 * inv) * h1 + (w2 * inv) * h2;
+        if inv.is_finite() && val.is_finite() {
+            return Some(val);
+        }
+    }
     // On a vertex the two other weights are exactly zero: return its height exactly.
     if w1 == 0.0 && w2 == 0.0 {
         return (w0 > 0.0).then_some(h0);
