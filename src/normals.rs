@@ -135,7 +135,8 @@ fn closed_form_eigen(a: &Matrix3<f64>) -> Option<([f64; 3], Vector3<f64>)> {
     let mut values = [l0, l1, l2];
     values.sort_by(f64::total_cmp);
     let scale = values[0].abs().max(values[2].abs());
-    if !(values[1] - values[0] >= 1e-4 * scale) {
+    let gap = values[1] - values[0];
+    if gap.is_nan() || gap < 1e-4 * scale {
         return None;
     }
     // The trigonometric values carry an error up to √ε·|λ₂| when λ₁ ≈ λ₂ (acos is
@@ -153,7 +154,7 @@ fn closed_form_eigen(a: &Matrix3<f64>) -> Option<([f64; 3], Vector3<f64>)> {
             lo -= f / df;
         }
     }
-    if !(lo < values[1]) {
+    if lo.is_nan() || lo >= values[1] {
         return None;
     }
     values[0] = lo;
