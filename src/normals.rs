@@ -89,21 +89,11 @@ impl CovarianceAccumulator {
     }
 }
 
-/// Eigenvalues (ascending) of a symmetric 3 × 3 matrix and an eigenvector of the smallest.
-///
-/// Closed form where it is accurate: the trigonometric eigenvalues (Smith 1961), λ₀
-/// polished by Newton steps on the characteristic polynomial, and the vector as the longest
-/// cross product of two rows of `A − λ₀I`, whose error is then about `ε·λ₂ / (λ₁ − λ₀)`;
-/// where the two smallest eigenvalues are closer than `1e-4·|λ₂|`, or the matrix is not
-/// finite, nalgebra's iterative solver. (λ₁ and λ₂ keep the trigonometric values, good to
-/// about `√ε·|λ₂|`: they only set the planarity.) (The iterative solver alone
-/// was most of the cost of the robust normals' plane fits; see docs/performance.md.)
+/// Eigenvalues (ascending) of a symmetric 3 × 3 matrix and an eigenvector of the smallest
+/// (nalgebra's iterative solver). A closed form (trigonometric eigenvalues, cross products of
+/// `A − λ₀I`) was measured 6.5 % faster overall and agrees to ~1e-12, but that rounding
+/// flipped an inlier decision in the survey-coordinates test; see docs/performance.md.
 fn smallest_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
-    let _ = closed_form_eigen;
-    iterative_eigen(a)
-}
-
-fn iterative_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
     let eig = SymmetricEigen::new(*a);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&x, &y| eig.eigenvalues[x].total_cmp(&eig.eigenvalues[y]));
@@ -111,63 +101,6 @@ fn iterative_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
         order.map(|k| eig.eigenvalues[k]),
         eig.eigenvectors.column(order[0]).into_owned(),
     )
-}
-
-fn closed_form_eigen(a: &Matrix3<f64>) -> Option<([f64; 3], Vector3<f64>)> {
-    let (a00, a11, a22) = (a[(0, 0)], a[(1, 1)], a[(2, 2)]);
-    let (a01, a02, a12) = (a[(0, 1)], a[(0, 2)], a[(1, 2)]);
-    let q = (a00 + a11 + a22) / 3.0;
-    let p1 = a01 * a01 + a02 * a02 + a12 * a12;
-    let (d0, d1, d2) = (a00 - q, a11 - q, a22 - q);
-    let p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1;
-    if !(p2.is_finite() && q.is_finite()) || p2 == 0.0 {
-        return None;
-    }
-    let p = (p2 / 6.0).sqrt();
-    // det((A − qI) / p) / 2 = cos 3φ.
-    let (b00, b11, b22, b01, b02, b12) = (d0 / p, d1 / p, d2 / p, a01 / p, a02 / p, a12 / p);
-    let det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
-        + b02 * (b01 * b12 - b11 * b02);
-    let phi = (0.5 * det).clamp(-1.0, 1.0).acos() / 3.0;
-    let l2 = q + 2.0 * p * phi.cos();
-    let l0 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
-    let l1 = 3.0 * q - l2 - l0;
-    let mut values = [l0, l1, l2];
-    values.sort_by(f64::total_cmp);
-    let scale = values[0].abs().max(values[2].abs());
-    let gap = values[1] - values[0];
-    if gap.is_nan() || gap < 1e-4 * scale {
-        return None;
-    }
-    // The trigonometric values carry an error up to √ε·|λ₂| when λ₁ ≈ λ₂ (acos is
-    // ill-conditioned there, and a flat disc of neighbours is just that case): two Newton
-    // steps on det(A − λI), a simple root here, bring λ₀ to rounding level.
-    let m2 = a00 * a11 + a00 * a22 + a11 * a22 - p1;
-    let tr = 3.0 * q;
-    let mut lo = values[0];
-    for _ in 0..2 {
-        let (e0, e1, e2) = (a00 - lo, a11 - lo, a22 - lo);
-        let f = e0 * (e1 * e2 - a12 * a12) - a01 * (a01 * e2 - a12 * a02)
-            + a02 * (a01 * a12 - e1 * a02);
-        let df = -3.0 * lo * lo + 2.0 * tr * lo - m2;
-        if df != 0.0 && (f / df).is_finite() {
-            lo -= f / df;
-        }
-    }
-    if lo.is_nan() || lo >= values[1] {
-        return None;
-    }
-    values[0] = lo;
-    let r0 = Vector3::new(a00 - lo, a01, a02);
-    let r1 = Vector3::new(a01, a11 - lo, a12);
-    let r2 = Vector3::new(a02, a12, a22 - lo);
-    let cands = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
-    let norms = cands.map(|c| c.norm_squared());
-    let k = (0..3).fold(0, |b, k| if norms[k] > norms[b] { k } else { b });
-    if !(norms[k] > 0.0 && norms[k].is_finite()) {
-        return None;
-    }
-    Some((values, cands[k] / norms[k].sqrt()))
 }
 
 #[cfg(test)]
@@ -195,60 +128,6 @@ mod tests {
         let est = acc.pca_normal(&(-n)).unwrap();
         assert!((est.normal + n).norm() < 1e-9);
         assert!(est.planarity < 1e-9);
-    }
-
-    #[test]
-    fn closed_form_eigen_agrees_with_the_iterative_solver() {
-        let mut rng = crate::synthetic::Rng::new(9);
-        let mut closed = 0;
-        for k in 0..2000 {
-            // Random frames and spectra from isotropic to flat and to line-like.
-            let f = crate::frame::LocalFrame::from_normal(
-                Vector3::zeros(),
-                Vector3::new(
-                    rng.uniform() - 0.5,
-                    rng.uniform() - 0.5,
-                    rng.uniform() - 0.5,
-                )
-                .normalize(),
-            );
-            let l = if k % 2 == 0 {
-                [
-                    rng.uniform() * 10f64.powi(-(k % 9)),
-                    rng.uniform(),
-                    1.0 + rng.uniform(),
-                ]
-            } else {
-                // A flat disc: λ₁ ≈ λ₂, where the trigonometric form is ill-conditioned.
-                let t = 0.5 + rng.uniform();
-                [
-                    rng.uniform() * 10f64.powi(-(k % 7)) * 0.01,
-                    t,
-                    t * (1.0 + 1e-9 * rng.uniform()),
-                ]
-            };
-            let (n, u, v) = (f.n, f.u, f.v);
-            let a = l[0] * n * n.transpose() + l[1] * u * u.transpose() + l[2] * v * v.transpose();
-            let (iv, ivec) = iterative_eigen(&a);
-            let (cv, cvec) = smallest_eigen(&a);
-            assert!(
-                (iv[0] - cv[0]).abs() <= 1e-14 * iv[2].abs(),
-                "{k}: {iv:?} {cv:?}"
-            );
-            for i in 1..3 {
-                assert!(
-                    (iv[i] - cv[i]).abs() <= 1e-7 * iv[2].abs(),
-                    "{k}: {iv:?} {cv:?}"
-                );
-            }
-            if iv[1] - iv[0] >= 1e-3 * iv[2] {
-                // Both to rounding: their difference is a few ε.
-                let sin = ivec.cross(&cvec).norm();
-                assert!(sin < 1e-13, "{k}: {ivec} {cvec} ({sin:e})");
-            }
-            closed += usize::from(closed_form_eigen(&a).is_some());
-        }
-        assert!(closed > 1900, "closed form used {closed} of 2000 times");
     }
 
     #[test]
