@@ -25,7 +25,9 @@ pub struct NormalEstimate {
 pub struct CovarianceAccumulator {
     origin: Vector3<f64>,
     sum: Vector3<f64>,
-    outer: Matrix3<f64>,
+    /// Upper triangle of `Σ d dᵀ` (xx, xy, xz, yy, yz, zz): the products are symmetric
+    /// bit for bit, so the mirror entries are not summed twice.
+    outer: [f64; 6],
     count: usize,
 }
 
@@ -35,7 +37,7 @@ impl CovarianceAccumulator {
         CovarianceAccumulator {
             origin,
             sum: Vector3::zeros(),
-            outer: Matrix3::zeros(),
+            outer: [0.0; 6],
             count: 0,
         }
     }
@@ -45,8 +47,20 @@ impl CovarianceAccumulator {
     pub fn add(&mut self, p: &Vector3<f64>) {
         let d = p - self.origin;
         self.sum += d;
-        self.outer += d * d.transpose();
+        let o = &mut self.outer;
+        o[0] += d.x * d.x;
+        o[1] += d.x * d.y;
+        o[2] += d.x * d.z;
+        o[3] += d.y * d.y;
+        o[4] += d.y * d.z;
+        o[5] += d.z * d.z;
         self.count += 1;
+    }
+
+    /// `Σ d dᵀ` over the points added, `d` relative to the origin.
+    fn outer(&self) -> Matrix3<f64> {
+        let [xx, xy, xz, yy, yz, zz] = self.outer;
+        Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz)
     }
 
     /// Number of points added.
@@ -67,7 +81,7 @@ impl CovarianceAccumulator {
         }
         let n = self.count as f64;
         let mean = self.sum / n;
-        let cov = self.outer / n - mean * mean.transpose();
+        let cov = self.outer() / n - mean * mean.transpose();
         let (values, vector) = smallest_eigen(&cov);
         let (l0, l1, l2) = (values[0].max(0.0), values[1], values[2]);
         if !(l1.is_finite() && l2.is_finite()) || l1 <= 1e-12 * l2.max(f64::MIN_POSITIVE) {
@@ -232,7 +246,7 @@ fn fit_plane(
     }
     if through_origin {
         let n = acc.count as f64;
-        let m = acc.outer / n;
+        let m = acc.outer() / n;
         let (_, normal) = smallest_eigen(&m);
         let len = normal.norm();
         (len > 0.0 && len.is_finite()).then(|| (normal / len, Vector3::zeros(), 0.0))
