@@ -14,12 +14,15 @@
 //! calls and allocates nothing once its buffers have grown to the largest input seen.
 //!
 //! # Algorithm
-//! Incremental Bowyer–Watson insertion with *ghost triangles*: every hull edge carries a
-//! triangle whose third vertex is a vertex at infinity, so there is no bounding
-//! super-triangle and the result is exactly the Delaunay triangulation of the samples, with
-//! exactly their convex hull. A ghost triangle's "circumdisk" is the open outer half-plane
-//! of its hull edge plus the edge's open segment. Points are inserted in a spatially
-//! coherent order and located by a visibility walk from the previous insertion. All
+//! Incremental insertion with *ghost triangles*: every hull edge carries a triangle whose
+//! third vertex is a vertex at infinity, so there is no bounding super-triangle and the
+//! result is exactly the Delaunay triangulation of the samples, with exactly their convex
+//! hull. A ghost triangle's "circumdisk" is the open outer half-plane of its hull edge plus
+//! the edge's open segment. Points are inserted in a spatially coherent order, located by
+//! a visibility walk from the previous insertion, and inserted Lawson's way (split the
+//! containing triangle, or the two sharing the edge the point lies on, then flip the
+//! edges opposite the point while the far triangle's circumdisk strictly contains it —
+//! the triangles a Bowyer–Watson cavity would remove, at about half the bookkeeping). All
 //! decisions use Shewchuk's exact predicates (`robust::orient2d`, `robust::incircle`),
 //! behind inlined floating-point filters with Shewchuk's error bounds; coordinates are first
 //! multiplied by a power of two (exact, so results are unchanged) to keep the predicates
@@ -51,9 +54,11 @@
 //! # Performance
 //! Measured 2026-12-13 with `cargo test --release -- --ignored --nocapture timing` on the
 //! 2-core shared development VM (Intel Xeon, baseline x86-64 target): best of 20 rounds over
-//! 256 sets of uniform samples in `[-0.55, 0.55]²`, `nb = 11`, `s = 0.1` — n = 16: 4.7 µs,
-//! n = 40: 11.3 µs (≈ 7.3 µs triangulation, ≈ 4 µs node location and evaluation), n = 100:
-//! 27 µs per call. An insertion costs ~200 ns (≈ 7 incircle tests and a 2–3 step walk).
+//! 256 sets of uniform samples in `[-0.55, 0.55]²`, `nb = 11`, `s = 0.1` — n = 16: 4.3 µs,
+//! n = 40: 10.5 µs, n = 100: 25.7 µs per call (Bowyer–Watson insertion, same run: 4.6,
+//! 11.1, 26.9 µs). In the pipeline (≈ 12 samples and ≈ 100 wanted nodes per channel on
+//! the bunny) a call costs ≈ 36 k instructions: ≈ 15 k triangulation, ≈ 21 k node
+//! location and evaluation (docs/performance.md, "Session 4").
 
 use robust::{incircle, orient2d, Coord};
 
@@ -67,19 +72,6 @@ struct WalkTri {
     h: [f64; 3],
     n: [u32; 3],
     ghost: bool,
-}
-
-/// One edge of a Bowyer–Watson cavity boundary.
-#[derive(Clone, Copy, Debug, Default)]
-struct BoundaryEdge {
-    /// Edge `u → v`, with the cavity on its left.
-    u: u32,
-    v: u32,
-    /// Kept triangle across the edge and the index of the edge in it.
-    outside: u32,
-    outside_edge: u8,
-    /// Slot of the new triangle `(u, v, p)`.
-    new: u32,
 }
 
 /// Reusable scratch for triangulating small 2D sample sets and evaluating their linear
@@ -97,14 +89,8 @@ pub struct LinearInterpolator {
     tv: Vec<[u32; 3]>,
     /// `tn[t][i]`: triangle across the edge opposite vertex `i` of `t`.
     tn: Vec<[u32; 3]>,
-    /// Per-triangle cavity stamp (`2·epoch`: in the cavity, `2·epoch + 1`: tested, outside).
-    mark: Vec<u32>,
-    /// Per-vertex (ghost last): boundary edge starting there, with validity stamps.
-    vstart: Vec<u32>,
-    vstart_stamp: Vec<u32>,
-    vend_stamp: Vec<u32>,
-    cavity: Vec<u32>,
-    boundary: Vec<BoundaryEdge>,
+    /// Triangles whose edge opposite the new vertex awaits its Delaunay test.
+    stack: Vec<u32>,
     /// Insertion order: grid cell per vertex, cell offsets, vertex order.
     cells: Vec<u32>,
     counts: Vec<u32>,
@@ -117,9 +103,8 @@ pub struct LinearInterpolator {
     bbox: [f64; 4],
     /// A triangle of the last insertion (node walks start there).
     last: u32,
-    epoch: u32,
     real_triangles: usize,
-    /// Triangle slots in use while triangulating (`tv`, `tn`, `mark` are pre-sized).
+    /// Triangle slots in use while triangulating (`tv`, `tn` are pre-sized).
     used: usize,
 }
 
@@ -333,9 +318,7 @@ impl LinearInterpolator {
     fn triangulate(&mut self) {
         self.tv.clear();
         self.tn.clear();
-        self.mark.clear();
         self.real_triangles = 0;
-        self.epoch = 0;
         let m = self.pts.len();
         if m < 3 {
             return;
@@ -362,20 +345,10 @@ impl LinearInterpolator {
             .extend_from_slice(&[[a, b, c], [c, b, GHOST], [a, c, GHOST], [b, a, GHOST]]);
         self.tn
             .extend_from_slice(&[[1, 2, 3], [3, 2, 0], [1, 3, 0], [2, 1, 0]]);
-        self.mark.extend_from_slice(&[0; 4]);
         // Every insertion adds exactly two triangles: at most 4 + 2(m − 3) slots.
         self.tv.resize(2 * m, [0; 3]);
         self.tn.resize(2 * m, [0; 3]);
-        self.mark.resize(2 * m, 0);
         self.used = 4;
-        for v in [
-            &mut self.vstart,
-            &mut self.vstart_stamp,
-            &mut self.vend_stamp,
-        ] {
-            v.clear();
-            v.resize(m + 1, 0);
-        }
 
         // Insertion order: cells of a coarse grid over the bounding box in serpentine
         // order, input order within a cell (a stable counting sort), so that each walk
@@ -422,7 +395,6 @@ impl LinearInterpolator {
         }
         self.tv.truncate(self.used);
         self.tn.truncate(self.used);
-        self.mark.truncate(self.used);
         self.real_triangles = self.tv.iter().filter(|v| v[2] != GHOST).count();
         self.bbox = [x0, x1, y0, y1];
         self.last = last;
@@ -482,126 +454,145 @@ impl LinearInterpolator {
         real.or_else(ghost).map(|t| t as u32)
     }
 
-    /// Inserts vertex `vi` starting the walk at `start`; returns a new triangle incident to
-    /// it, or `None` for a duplicate (and, defensively, for a cavity that is not a disk,
-    /// which exact predicates rule out), leaving the mesh unchanged.
+    /// Inserts vertex `vi` starting the walk at `start`; returns a triangle incident to it,
+    /// or `None` for a duplicate, leaving the mesh unchanged.
+    ///
+    /// Lawson insertion: split the triangle that contains the point (or, on an edge, the
+    /// two that share it; outside the hull, the ghost triangle whose edge it sees), then
+    /// flip every edge opposite the point whose far triangle has the point strictly inside
+    /// its circumdisk. That removes exactly the triangles Bowyer–Watson's cavity would (the
+    /// same tie rule), and each new triangle is stored with the new vertex last, as
+    /// Bowyer–Watson's fan stores it, so the triangulation is the same array for array.
     fn insert(&mut self, vi: u32, start: u32) -> Option<u32> {
         let p = self.pts[vi as usize];
         let t0 = self.locate(p, start)?;
         let v0 = self.tv[t0 as usize];
-        if v0[2] != GHOST {
+        let t = t0 as usize;
+        self.stack.clear();
+        if v0[2] == GHOST {
+            self.split_in_three(t, vi);
+        } else {
             let [a, b, c] = v0.map(|v| self.pts[v as usize]);
             if (a == p) | (b == p) | (c == p) {
                 return None;
             }
-        }
-        self.epoch += 1;
-        let epoch = self.epoch;
-        let (stamp_in, stamp_out) = (2 * epoch, 2 * epoch + 1);
-        let Self {
-            pts,
-            tv,
-            tn,
-            mark,
-            vstart,
-            vstart_stamp,
-            vend_stamp,
-            cavity,
-            boundary,
-            used,
-            ..
-        } = self;
-
-        // Grow the cavity (breadth first): triangles whose circumdisk strictly contains p.
-        cavity.clear();
-        boundary.clear();
-        mark[t0 as usize] = stamp_in;
-        cavity.push(t0);
-        let mut next = 0;
-        while next < cavity.len() {
-            let t = cavity[next];
-            next += 1;
-            let v = tv[t as usize];
-            let n = tn[t as usize];
-            for i in 0..3 {
-                let nb = n[i];
-                let m = mark[nb as usize];
-                if m == stamp_in {
-                    continue;
-                }
-                if m != stamp_out {
-                    if in_disk(pts, tv[nb as usize], p) {
-                        mark[nb as usize] = stamp_in;
-                        cavity.push(nb);
-                        continue;
-                    }
-                    mark[nb as usize] = stamp_out;
-                }
-                let w = tn[nb as usize];
-                boundary.push(BoundaryEdge {
-                    u: v[(i + 1) % 3],
-                    v: v[(i + 2) % 3],
-                    outside: nb,
-                    outside_edge: (w[1] == t) as u8 + 2 * (w[2] == t) as u8,
-                    new: 0,
-                });
+            // The walk stopped with p in the closure: a zero orientation means an edge.
+            let o = [orient(b, c, p), orient(c, a, p), orient(a, b, p)];
+            match o.iter().position(|&x| x == 0.0) {
+                Some(e) => self.split_edge(t, e, vi),
+                None => self.split_in_three(t, vi),
             }
         }
-
-        // Validate (a disk's boundary): B = K + 2 edges whose starts are distinct vertices
-        // and whose ends are the same vertices, also distinct.
-        let ghost_slot = pts.len();
-        let slot = |v: u32| if v == GHOST { ghost_slot } else { v as usize };
-        if boundary.len() != cavity.len() + 2 {
-            return None;
-        }
-        for (k, e) in boundary.iter().enumerate() {
-            let (s, f) = (slot(e.u), slot(e.v));
-            if vstart_stamp[s] == epoch || vend_stamp[f] == epoch {
-                return None;
-            }
-            vstart_stamp[s] = epoch;
-            vend_stamp[f] = epoch;
-            vstart[s] = k as u32;
-        }
-        // Distinct starts and distinct ends, equally many: every end must also be a start.
-        if boundary.iter().any(|e| vstart_stamp[slot(e.v)] != epoch) {
-            return None;
-        }
-
-        // Replace the cavity by the fan (u, v, p): reuse its slots, append the two extra.
-        let k_cav = cavity.len();
-        for k in 0..boundary.len() {
-            let new = if k < k_cav {
-                cavity[k]
-            } else {
-                *used += 1;
-                (*used - 1) as u32
-            };
-            let e = &mut boundary[k];
-            e.new = new;
-            tv[new as usize] = [e.u, e.v, vi];
-            tn[new as usize][2] = e.outside;
-            tn[e.outside as usize][e.outside_edge as usize] = new;
-        }
-        for e in boundary.iter() {
-            let nxt = boundary[vstart[slot(e.v)] as usize].new;
-            tn[e.new as usize][0] = nxt;
-            tn[nxt as usize][1] = e.new;
-        }
-        // Rotate the new ghost triangles so that the vertex at infinity comes last.
-        for e in boundary.iter() {
-            let t = e.new as usize;
-            let (v, n) = (tv[t], tn[t]);
-            if e.u == GHOST {
-                tv[t] = [v[1], v[2], v[0]];
-                tn[t] = [n[1], n[2], n[0]];
-            } else if e.v == GHOST {
-                tv[t] = [v[2], v[0], v[1]];
-                tn[t] = [n[2], n[0], n[1]];
+        while let Some(t) = self.stack.pop() {
+            let t = t as usize;
+            let v = self.tv[t];
+            let ip = v.iter().position(|&x| x == vi).unwrap_or(0);
+            let nb = self.tn[t][ip] as usize;
+            if in_disk(&self.pts, self.tv[nb], p) {
+                self.flip(t, ip, nb, vi);
             }
         }
-        Some(boundary[0].new)
+        Some(t0)
+    }
+
+    /// Takes a fresh triangle slot.
+    #[inline]
+    fn slot(&mut self) -> usize {
+        self.used += 1;
+        self.used - 1
+    }
+
+    /// Stores triangle `t` with the vertex at infinity last (ghost) or `p` last (real), its
+    /// neighbours rotated alike, and queues it for the Delaunay test of its edge opposite p.
+    #[inline]
+    fn store(&mut self, t: usize, v: [u32; 3], n: [u32; 3], p: u32) {
+        let k = if v.contains(&GHOST) {
+            v.iter().position(|&x| x == GHOST).unwrap_or(2)
+        } else {
+            v.iter().position(|&x| x == p).unwrap_or(2)
+        };
+        let (v, n) = match k {
+            0 => ([v[1], v[2], v[0]], [n[1], n[2], n[0]]),
+            1 => ([v[2], v[0], v[1]], [n[2], n[0], n[1]]),
+            _ => (v, n),
+        };
+        self.tv[t] = v;
+        self.tn[t] = n;
+        self.stack.push(t as u32);
+    }
+
+    /// In triangle `nb`, the neighbour entry that points at `from` now points at `to`.
+    #[inline]
+    fn relink(&mut self, nb: usize, from: usize, to: usize) {
+        let n = &mut self.tn[nb];
+        for x in n.iter_mut() {
+            if *x as usize == from {
+                *x = to as u32;
+                return;
+            }
+        }
+    }
+
+    /// Replaces `t = (a, b, c)` by `(a, b, p)`, `(b, c, p)`, `(c, a, p)`.
+    fn split_in_three(&mut self, t: usize, p: u32) {
+        let [a, b, c] = self.tv[t];
+        let [n0, n1, n2] = self.tn[t];
+        let (t1, t2) = (self.slot(), self.slot());
+        self.relink(n0 as usize, t, t1);
+        self.relink(n1 as usize, t, t2);
+        let (t, t1u, t2u) = (t as u32, t1 as u32, t2 as u32);
+        self.store(t as usize, [a, b, p], [t1u, t2u, n2], p);
+        self.store(t1, [b, c, p], [t2u, t, n0], p);
+        self.store(t2, [c, a, p], [t, t1u, n1], p);
+    }
+
+    /// Splits edge `e` of `t` (opposite vertex `e`) and the triangle across it at `p`.
+    fn split_edge(&mut self, t: usize, e: usize, p: u32) {
+        let v = self.tv[t];
+        let n = self.tn[t];
+        // t = (a, b, c) with p on edge (b, c); u = (d, c, b) across it.
+        let (a, b, c) = (v[e], v[(e + 1) % 3], v[(e + 2) % 3]);
+        let (tb, tc) = (n[(e + 1) % 3], n[(e + 2) % 3]);
+        let u = n[e] as usize;
+        let j = self.tn[u]
+            .iter()
+            .position(|&x| x as usize == t)
+            .unwrap_or(0);
+        let (vu, nu) = (self.tv[u], self.tn[u]);
+        let d = vu[j];
+        // In u = (d, c, b): across (b, d) is the entry opposite c, across (d, c) opposite b.
+        let (nc, nbb) = (nu[(j + 1) % 3], nu[(j + 2) % 3]);
+        let (t2, u2) = (self.slot(), self.slot());
+        self.relink(tb as usize, t, t2);
+        self.relink(nc as usize, u, u2);
+        let (tt, uu, t2u, u2u) = (t as u32, u as u32, t2 as u32, u2 as u32);
+        self.store(t, [a, b, p], [u2u, t2u, tc], p);
+        self.store(t2, [a, p, c], [uu, tb, tt], p);
+        self.store(u, [d, c, p], [t2u, u2u, nbb], p);
+        self.store(u2, [d, p, b], [tt, nc, uu], p);
+    }
+
+    /// Flips the edge opposite `p` (index `ip` of `t`) shared with `nb`.
+    fn flip(&mut self, t: usize, ip: usize, nb: usize, p: u32) {
+        let v = self.tv[t];
+        let n = self.tn[t];
+        // t = (p, x, y); nb = (d, y, x).
+        let (x, y) = (v[(ip + 1) % 3], v[(ip + 2) % 3]);
+        let (na, nbb) = (n[(ip + 1) % 3], n[(ip + 2) % 3]);
+        let j = self.tn[nb]
+            .iter()
+            .position(|&q| q as usize == t)
+            .unwrap_or(0);
+        let (vn, nn) = (self.tv[nb], self.tn[nb]);
+        let d = vn[j];
+        let (nc, nd) = (nn[(j + 1) % 3], nn[(j + 2) % 3]);
+        self.relink(nc as usize, nb, t);
+        self.relink(na as usize, t, nb);
+        let (tt, nu) = (t as u32, nb as u32);
+        // (p, x, d): across (x, d) is nc, across (d, p) nb, across (p, x) nbb.
+        self.store(t, [p, x, d], [nc, nu, nbb], p);
+        // (p, d, y): across (d, y) is nd, across (y, p) na, across (p, d) t.
+        self.store(nb, [p, d, y], [nd, na, tt], p);
     }
 
     /// Evaluates the interpolant at every (wanted) node inside the hull.
