@@ -128,9 +128,6 @@ fn orient(a: Coord<f64>, b: Coord<f64>, c: Coord<f64>) -> f64 {
     let det = l - r;
     if det.abs() >= CCW_STATIC || det.abs() >= CCW_BOUND * (l.abs() + r.abs()) {
         det
-    } else if c == a || c == b || a == b {
-        // Exactly zero (a node on a sample, the own channel's centre above all).
-        0.0
     } else {
         orient2d(a, b, c)
     }
