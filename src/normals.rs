@@ -105,7 +105,7 @@ impl CovarianceAccumulator {
 
 /// Eigenvalues (ascending) of a symmetric 3 × 3 matrix and an eigenvector of the smallest
 /// (nalgebra's iterative solver). A closed form (trigonometric eigenvalues, cross products of
-/// `A − λ₀I`) was measured 6.5 % faster overall and agrees to ~1e-12, but that rounding
+/// `A − λ₀I`) was measured 6 % faster overall and agrees to ~1e-12, but that rounding
 /// flipped an inlier decision in the survey-coordinates test; see docs/performance.md.
 fn smallest_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
     let eig = SymmetricEigen::new(*a);
