@@ -57,8 +57,8 @@
 //! 256 sets of uniform samples in `[-0.55, 0.55]²`, `nb = 11`, `s = 0.1` — n = 16: 4.3 µs,
 //! n = 40: 10.5 µs, n = 100: 25.7 µs per call (Bowyer–Watson insertion, same run: 4.6,
 //! 11.1, 26.9 µs). In the pipeline (≈ 12 samples and ≈ 100 wanted nodes per channel on
-//! the bunny) a call costs ≈ 36 k instructions: ≈ 15 k triangulation, ≈ 21 k node
-//! location and evaluation (docs/performance.md, "Session 4").
+//! the bunny) a call costs ≈ 33 k instructions, about 40 % triangulating and 60 % locating
+//! and evaluating nodes (docs/performance.md, "Session 4").
 
 use robust::{incircle, orient2d, Coord};
 
