@@ -164,11 +164,17 @@ impl Scales {
 }
 
 /// Fixed neighbour lists: for target point `t` and scan `c`, the global
-/// indices of `N_t^c`, stored compactly (offsets + indices).
-#[derive(Debug, Clone, Default)]
+/// indices of `N_t^c`, stored compactly: all indices in one array, point by point and scan
+/// by scan within a point, with one `u64` start per point and one `u16` count per point
+/// and scan (a list holds at most `k_max` ≤ 4096 entries). That is `8 + 2·scans` bytes of
+/// bookkeeping per point instead of `8·scans` for one offset per list.
+#[derive(Debug, Clone)]
 pub struct NeighborLists {
     scans: usize,
-    offsets: Vec<u64>,
+    /// Per target point, the position of its first entry; one more at the end.
+    starts: Vec<u64>,
+    /// Per target point and scan, the list's length.
+    counts: Vec<u16>,
     indices: Vec<u32>,
 }
 
@@ -177,37 +183,68 @@ impl NeighborLists {
     pub fn new(scans: usize) -> Self {
         NeighborLists {
             scans,
-            offsets: vec![0],
+            starts: vec![0],
+            counts: Vec::new(),
             indices: Vec::new(),
         }
     }
 
     /// Appends the lists of the next target point, one per scan, in scan order.
+    ///
+    /// # Panics
+    /// If the number of lists is not the number of scans, or a list has more than 65,535
+    /// entries (the pipeline's lists hold at most `k_max` ≤ 4096).
     pub fn push_point<'a>(&mut self, per_scan: impl IntoIterator<Item = &'a [u32]>) {
+        let before = self.counts.len();
         for list in per_scan {
             self.indices.extend_from_slice(list);
-            self.offsets.push(self.indices.len() as u64);
+            self.counts
+                .push(u16::try_from(list.len()).expect("a neighbour list of at most 65,535"));
         }
+        assert_eq!(self.counts.len() - before, self.scans, "one list per scan");
+        self.starts.push(self.indices.len() as u64);
     }
 
     /// Appends another set of lists (for concatenating per-chunk results in order).
     pub fn append(&mut self, other: &NeighborLists) {
-        let base = *self.offsets.last().unwrap_or(&0);
+        let base = *self.starts.last().unwrap_or(&0);
         self.indices.extend_from_slice(&other.indices);
-        self.offsets
-            .extend(other.offsets.iter().skip(1).map(|o| o + base));
+        self.counts.extend_from_slice(&other.counts);
+        self.starts
+            .extend(other.starts.iter().skip(1).map(|o| o + base));
     }
 
     /// `N_t^c` as global point indices.
     #[inline]
     pub fn get(&self, t: usize, c: usize) -> &[u32] {
-        let k = t * self.scans + c;
-        &self.indices[self.offsets[k] as usize..self.offsets[k + 1] as usize]
+        let k = t * self.scans;
+        let skip: usize = self.counts[k..k + c].iter().map(|&n| n as usize).sum();
+        let from = self.starts[t] as usize + skip;
+        &self.indices[from..from + self.counts[k + c] as usize]
+    }
+
+    /// `N_t^c` for every scan `c` in order.
+    #[inline]
+    pub fn per_scan(&self, t: usize) -> impl Iterator<Item = &[u32]> {
+        let mut rest = self.union(t);
+        self.counts[t * self.scans..(t + 1) * self.scans]
+            .iter()
+            .map(move |&n| {
+                let (list, tail) = rest.split_at(n as usize);
+                rest = tail;
+                list
+            })
+    }
+
+    /// All of `t`'s lists concatenated in scan order.
+    #[inline]
+    pub fn union(&self, t: usize) -> &[u32] {
+        &self.indices[self.starts[t] as usize..self.starts[t + 1] as usize]
     }
 
     /// Number of target points stored.
     pub fn points(&self) -> usize {
-        (self.offsets.len() - 1) / self.scans.max(1)
+        self.starts.len() - 1
     }
 
     /// Total number of stored neighbour entries.
@@ -217,7 +254,7 @@ impl NeighborLists {
 
     /// Bytes held by the lists.
     pub fn bytes(&self) -> usize {
-        self.offsets.len() * 8 + self.indices.len() * 4
+        self.starts.len() * 8 + self.counts.len() * 2 + self.indices.len() * 4
     }
 }
 
@@ -293,5 +330,40 @@ mod tests {
         assert_eq!(a.get(0, 1), &[3]);
         assert_eq!(a.get(1, 0), &[] as &[u32]);
         assert_eq!(a.get(1, 1), &[4, 5, 6]);
+        assert_eq!(a.union(1), &[4, 5, 6]);
+        assert_eq!(a.entries(), 6);
+        assert_eq!(a.bytes(), 3 * 8 + 4 * 2 + 6 * 4);
+    }
+
+    #[test]
+    fn per_scan_union_and_get_agree() {
+        // Three scans, lists of varied lengths (empty ones included), in two chunks.
+        let mut chunks = [NeighborLists::new(3), NeighborLists::new(3)];
+        let mut expect: Vec<[Vec<u32>; 3]> = Vec::new();
+        let mut next = 0u32;
+        for t in 0..7usize {
+            let lens = [(t * 5) % 4, (t * 3) % 5, (t + 2) % 3];
+            let lists: [Vec<u32>; 3] = lens.map(|n| {
+                let v: Vec<u32> = (next..next + n as u32).collect();
+                next += n as u32;
+                v
+            });
+            chunks[t / 4].push_point(lists.iter().map(|v| v.as_slice()));
+            expect.push(lists);
+        }
+        let [mut all, rest] = chunks;
+        all.append(&rest);
+        assert_eq!(all.points(), 7);
+        for (t, lists) in expect.iter().enumerate() {
+            let per: Vec<&[u32]> = all.per_scan(t).collect();
+            assert_eq!(per.len(), 3);
+            let mut union = Vec::new();
+            for c in 0..3 {
+                assert_eq!(all.get(t, c), lists[c].as_slice());
+                assert_eq!(per[c], lists[c].as_slice());
+                union.extend_from_slice(&lists[c]);
+            }
+            assert_eq!(all.union(t), union.as_slice());
+        }
     }
 }

@@ -880,30 +880,27 @@ impl Flow {
         let est = match self.params.normals.method {
             NormalMethod::Pca => {
                 let mut acc = CovarianceAccumulator::new(p);
-                for c in 0..channels {
-                    for &j in lists.get(t, c) {
-                        acc.add(&Vector3::from(cur[j as usize]));
-                    }
+                for &j in lists.union(t) {
+                    acc.add(&Vector3::from(cur[j as usize]));
                 }
                 acc.pca_normal(prev_normal)
             }
             NormalMethod::Robust => {
                 s.relative.clear();
-                for c in 0..channels {
-                    s.relative.extend(
-                        lists
-                            .get(t, c)
-                            .iter()
-                            .map(|&j| Vector3::from(cur[j as usize]) - p),
-                    );
-                }
+                s.relative.extend(
+                    lists
+                        .union(t)
+                        .iter()
+                        .map(|&j| Vector3::from(cur[j as usize]) - p),
+                );
                 let nrm = &self.params.normals;
                 // Seeded by the point's neighbourhood (its fixed neighbour lists), not its
                 // index: coincident copies of a point then draw the same subsets and stay
                 // together, and the seed is independent of coordinates and threads.
-                let key = (0..channels)
-                    .flat_map(|c| lists.get(t, c).iter().copied())
-                    .fold(0xcbf2_9ce4_8422_2325u64, |h, j| {
+                let key = lists
+                    .union(t)
+                    .iter()
+                    .fold(0xcbf2_9ce4_8422_2325u64, |h, &j| {
                         (h ^ j as u64).wrapping_mul(0x0000_0100_0000_01b3)
                     });
                 let mut rng = Rng::new(point_seed(nrm.seed, key, iteration as u64));
@@ -943,8 +940,7 @@ impl Flow {
 
         // 2–5. Local coordinates, resampling, participation, centre heights.
         let mut union_pos = 0;
-        for c in 0..channels {
-            let list = lists.get(t, c);
+        for (c, list) in lists.per_scan(t).enumerate() {
             s.takes_part[c] = false;
             s.height[c] = None;
             s.xs.clear();

@@ -5,7 +5,8 @@
 //! the neighbour search, so the neighbour lists (the largest part) are only known within
 //! bounds: the pipeline stores, per target point and scan, `k_c` (Eq. 9) neighbour indices
 //! where the scan overlaps the point and fewer or none where it does not (`u32`, in CSR
-//! form with one `u64` offset per point and scan, `neighborhood::NeighborLists`), so
+//! form with one `u64` start per point and one `u16` count per point and scan,
+//! `neighborhood::NeighborLists`), so
 //! `Σ_c min(k_max, points in scan c)` entries per target point at most, and about
 //! `k_min` (the point's own scan; the others may not overlap) at the least. The peak is the largest of
 //! three phases: the neighbour search (the per-chunk lists and their concatenation exist
@@ -34,8 +35,10 @@ pub const OUTCOME_BYTES_PER_TARGET: u64 = 24 + 24 + 1;
 pub const OUTPUT_BYTES_PER_POINT: u64 = 24 + 12 + 1 + 2 + 48;
 /// Bytes per neighbour-list entry (a `u32` point index).
 pub const BYTES_PER_ENTRY: u64 = 4;
-/// Bytes per neighbour-list offset (one `u64` per target point and scan).
-pub const BYTES_PER_OFFSET: u64 = 8;
+/// Bytes per target point of neighbour-list bookkeeping besides the counts (a `u64` start).
+pub const BYTES_PER_LIST_START: u64 = 8;
+/// Bytes per target point and scan of neighbour-list bookkeeping (a `u16` count).
+pub const BYTES_PER_LIST_COUNT: u64 = 2;
 /// How many copies of the neighbour lists exist at the peak (per-chunk lists and their
 /// concatenation).
 pub const LIST_COPIES: u64 = 2;
@@ -113,12 +116,14 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     } else {
         0
     };
-    let offsets = targets.saturating_mul(n_scans);
+    let bookkeeping = targets.saturating_mul(
+        BYTES_PER_LIST_START.saturating_add(n_scans.saturating_mul(BYTES_PER_LIST_COUNT)),
+    );
     let lists = |per_point: u64| {
         targets
             .saturating_mul(per_point)
             .saturating_mul(BYTES_PER_ENTRY)
-            .saturating_add(offsets.saturating_mul(BYTES_PER_OFFSET))
+            .saturating_add(bookkeeping)
     };
     let neighbor_lists = lists(max_entries_per_point);
     let neighbor_lists_min = lists(min_entries_per_point);
@@ -333,8 +338,9 @@ mod tests {
         // at least k_min = 16 from the point's own scan.
         assert_eq!(e.max_entries_per_point, 146);
         assert_eq!(e.min_entries_per_point, 16);
-        assert_eq!(e.neighbor_lists, 1000 * 146 * 4 + 1000 * 2 * 8);
-        assert_eq!(e.neighbor_lists_min, 1000 * 16 * 4 + 1000 * 2 * 8);
+        // Bookkeeping: one u64 start per target point and one u16 count per point and scan.
+        assert_eq!(e.neighbor_lists, 1000 * 146 * 4 + 1000 * (8 + 2 * 2));
+        assert_eq!(e.neighbor_lists_min, 1000 * 16 * 4 + 1000 * (8 + 2 * 2));
         assert_eq!(e.inputs, 1000 * (48 + 5) + 50 * 48);
         assert_eq!(e.search, 1050 * 64);
         assert_eq!(e.flow, 1000 * FLOW_BYTES_PER_TARGET);
