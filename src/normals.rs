@@ -4,7 +4,7 @@
 //! centroid. The sign is chosen by the caller's reference direction (towards
 //! the sensor at first, then the previous iteration's normal).
 
-use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 /// Ratio `λ_min / λ_mid` above which a normal is flagged unstable (the
 /// neighbourhood is not flat enough for the smallest axis to be well defined).
@@ -103,18 +103,79 @@ impl CovarianceAccumulator {
     }
 }
 
-/// Eigenvalues (ascending) of a symmetric 3 × 3 matrix and an eigenvector of the smallest
-/// (nalgebra's iterative solver). A closed form (trigonometric eigenvalues, cross products of
-/// `A − λ₀I`) was measured 6 % faster overall and agrees to ~1e-12, but that rounding
-/// flipped an inlier decision in the survey-coordinates test; see docs/performance.md.
-fn smallest_eigen(a: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
-    let eig = SymmetricEigen::new(*a);
+/// One Jacobi rotation zeroing `a[P][Q]` (`R` the third index), applied to `a` and to the
+/// columns of `v`; `false` when the entry is zero or negligible (then set to zero).
+#[inline(always)]
+fn jacobi_rotation<const P: usize, const Q: usize, const R: usize>(
+    a: &mut [[f64; 3]; 3],
+    v: &mut [[f64; 3]; 3],
+) -> bool {
+    let apq = a[P][Q];
+    if apq == 0.0 {
+        return false;
+    }
+    let (app, aqq) = (a[P][P], a[Q][Q]);
+    let g = 100.0 * apq.abs();
+    if app.abs() + g == app.abs() && aqq.abs() + g == aqq.abs() {
+        a[P][Q] = 0.0;
+        a[Q][P] = 0.0;
+        return false;
+    }
+    let theta = 0.5 * (aqq - app) / apq;
+    let t = if theta.abs() > 1e150 {
+        0.5 / theta
+    } else {
+        theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt())
+    };
+    let c = 1.0 / (t * t + 1.0).sqrt();
+    let sn = t * c;
+    let tau = sn / (1.0 + c);
+    a[P][P] = app - t * apq;
+    a[Q][Q] = aqq + t * apq;
+    a[P][Q] = 0.0;
+    a[Q][P] = 0.0;
+    let (arp, arq) = (a[R][P], a[R][Q]);
+    let np = arp - sn * (arq + arp * tau);
+    let nq = arq + sn * (arp - arq * tau);
+    a[R][P] = np;
+    a[P][R] = np;
+    a[R][Q] = nq;
+    a[Q][R] = nq;
+    for row in v.iter_mut() {
+        let (x, y) = (row[P], row[Q]);
+        row[P] = x - sn * (y + x * tau);
+        row[Q] = y + sn * (x - y * tau);
+    }
+    true
+}
+
+/// Eigenvalues (ascending) of a symmetric 3 × 3 matrix and a unit eigenvector of the
+/// smallest, by cyclic Jacobi rotations: each rotation zeroes one off-diagonal entry, and
+/// an entry is dropped once it no longer changes the diagonal entries it couples
+/// (100 · |a_pq| below half an ulp of both), so the result is accurate to rounding
+/// relative to the matrix norm, like a QR solver, in 57 % of the instructions of
+/// nalgebra's `SymmetricEigen` on these matrices (≈ 1,310 instead of ≈ 2,320 per call;
+/// docs/performance.md, "Session 5").
+fn smallest_eigen(m: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
+    let mut a = [
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+    ];
+    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _ in 0..50 {
+        let r0 = jacobi_rotation::<0, 1, 2>(&mut a, &mut v);
+        let r1 = jacobi_rotation::<0, 2, 1>(&mut a, &mut v);
+        let r2 = jacobi_rotation::<1, 2, 0>(&mut a, &mut v);
+        if !(r0 | r1 | r2) {
+            break;
+        }
+    }
+    let d = [a[0][0], a[1][1], a[2][2]];
     let mut order = [0usize, 1, 2];
-    order.sort_by(|&x, &y| eig.eigenvalues[x].total_cmp(&eig.eigenvalues[y]));
-    (
-        order.map(|k| eig.eigenvalues[k]),
-        eig.eigenvectors.column(order[0]).into_owned(),
-    )
+    order.sort_by(|&x, &y| d[x].total_cmp(&d[y]));
+    let k = order[0];
+    (order.map(|i| d[i]), Vector3::new(v[0][k], v[1][k], v[2][k]))
 }
 
 #[cfg(test)]
@@ -142,6 +203,65 @@ mod tests {
         let est = acc.pca_normal(&(-n)).unwrap();
         assert!((est.normal + n).norm() < 1e-9);
         assert!(est.planarity < 1e-9);
+    }
+
+    #[test]
+    fn jacobi_matches_a_qr_eigen_solver() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut worst_value = 0.0f64;
+        for case in 0..2000 {
+            // Covariance-like matrices of flat, elongated and nearly isotropic clouds, and
+            // general symmetric ones, at scales far from 1.
+            let scale = 10f64.powi(case % 13 - 6);
+            let m = if case % 2 == 0 {
+                let spread = [1.0, 0.3 + uniform(), 1e-3 * (case % 7) as f64];
+                let mut acc = CovarianceAccumulator::new(Vector3::zeros());
+                for _ in 0..20 {
+                    let p = Vector3::new(uniform(), uniform(), uniform());
+                    acc.add(&(p.component_mul(&Vector3::from(spread)) * scale));
+                }
+                let n = acc.count as f64;
+                let mean = acc.sum / n;
+                acc.outer() / n - mean * mean.transpose()
+            } else {
+                let b = Matrix3::from_fn(|_, _| uniform() * scale);
+                b + b.transpose()
+            };
+            let (values, vector) = smallest_eigen(&m);
+            let reference = nalgebra::SymmetricEigen::new(m);
+            let mut expect = [0, 1, 2].map(|k| reference.eigenvalues[k]);
+            expect.sort_by(f64::total_cmp);
+            let norm = m.norm();
+            for k in 0..3 {
+                worst_value = worst_value.max((values[k] - expect[k]).abs() / norm);
+            }
+            assert!((vector.norm() - 1.0).abs() < 1e-14, "unit vector");
+            // An eigenvector: the residual is at rounding level of the matrix norm.
+            let residual = (m * vector - values[0] * vector).norm() / norm;
+            assert!(residual < 1e-14, "case {case}: residual {residual:e}");
+            // The same direction as the QR solver's when the smallest eigenvalue is apart.
+            if expect[1] - expect[0] > 1e-6 * norm {
+                let k = (0..3)
+                    .min_by(|&x, &y| reference.eigenvalues[x].total_cmp(&reference.eigenvalues[y]))
+                    .unwrap();
+                let dot = vector.dot(&reference.eigenvectors.column(k)).abs();
+                assert!(
+                    1.0 - dot < 1e-12,
+                    "case {case}: 1 - |dot| = {:e}",
+                    1.0 - dot
+                );
+            }
+        }
+        assert!(
+            worst_value < 1e-14,
+            "eigenvalues off by {worst_value:e} of the norm"
+        );
     }
 
     #[test]
