@@ -154,7 +154,7 @@ fn jacobi_rotation<const P: usize, const Q: usize, const R: usize>(
 /// an entry is dropped once it no longer changes the diagonal entries it couples
 /// (100 · |a_pq| below half an ulp of both), so the result is accurate to rounding
 /// relative to the matrix norm, like a QR solver, in 57 % of the instructions of
-/// nalgebra's `SymmetricEigen` on these matrices (≈ 1,310 instead of ≈ 2,320 per call;
+/// nalgebra's `SymmetricEigen` on these matrices (≈ 1,310 instead of ≈ 2,290 per call;
 /// docs/performance.md, "Session 5").
 fn smallest_eigen(m: &Matrix3<f64>) -> ([f64; 3], Vector3<f64>) {
     let mut a = [
