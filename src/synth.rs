@@ -3,9 +3,10 @@
 //! [`generate`] places sensors around a mesh ([`Views`]), casts a regular angular grid of
 //! rays from each one against the mesh (first hit kept, misses give nothing), adds depth
 //! noise along each ray ([`Sigma`], optionally growing with range and grazing angle), an
-//! optional fraction of outliers, and optionally perturbs the poses it *writes*
-//! (mis-registration). [`SynthSet::write`] writes a folder that `beltrami run set.yaml`
-//! processes as is, together with the ground truth:
+//! optional fraction of outliers, an optional smooth per-scan depth bias (calibration
+//! warp), and optionally perturbs the poses it *writes* (mis-registration).
+//! [`SynthSet::write`] writes a folder that `beltrami run set.yaml` processes as is,
+//! together with the ground truth:
 //!
 //! ```text
 //! scans/<name>.ply    noisy points, sensor frame (double x y z, float range)
@@ -39,6 +40,21 @@
 //! - **Outliers:** each ray is an outlier with probability `outlier_fraction`; its point is
 //!   displaced *along the ray* by a uniform offset in `[−0.1 r, 0.1 r]` (instead of the
 //!   Gaussian noise), so it stays on the sensor's line of sight, as real range outliers do.
+//! - **Image coordinates:** ray (column `i`, row `j`) has `u = 2 i / (nx − 1) − 1` and
+//!   `v = 1 − 2 j / (ny − 1)` (0 on an axis with one ray), so `u, v ∈ [−1, 1]`, `u = −1`
+//!   at the left column, `v = +1` at the top row; equivalently `u = 2 a / fov`,
+//!   `v = 2 e / fov` with the azimuth `a` and elevation `e` above. [`image_uv`] gives them
+//!   for a ray, [`SynthScan::point_uv`] for a point, [`image_uv_of_direction`] for a
+//!   sensor-frame point read from a file.
+//! - **Calibration warp:** with [`SynthSpec::warp`], each scan's ranges carry a smooth
+//!   depth bias `b(u, v) = Σ_{i+j≤2} a_ij P_i(u) P_j(v)` (Legendre polynomials `P_0 = 1`,
+//!   `P_1 = x`, `P_2 = (3x² − 1)/2`; six terms in the order of [`WARP_TERMS`]). The
+//!   coefficients are standard normal draws from (seed, scan), scaled so that the RMS of
+//!   `b` over the scan's hits (its points, outliers included) is the requested value
+//!   (absolute, or relative to `r`); a scan without hits gets a zero field. The noisy
+//!   range is `ρ + σ_ray · z + b(u, v)` (an outlier's `ρ + offset + b(u, v)`); the clean
+//!   point stays the true hit. [`SynthScan::warp_coefficients`] and
+//!   [`SynthScan::warp_rms`] record the field, [`warp_bias`] evaluates it.
 //! - **Mis-registration:** each written pose is the true pose followed by a world-frame
 //!   perturbation about the bounding-sphere centre `c`: `p ↦ ΔR (p − c) + c + Δt`, with
 //!   `ΔR` a rotation by an angle uniform in `[0, θ]` about a uniformly random axis and `Δt`
@@ -53,9 +69,11 @@
 //! # Determinism
 //!
 //! All randomness comes from [`SynthSpec::seed`]: every ray draws from its own generator
-//! seeded from (seed, scan, ray index), and every scan's pose perturbation from (seed,
-//! scan), so the result is the same for any number of threads, and the same spec and seed
-//! give byte-identical files.
+//! seeded from (seed, scan, ray index), and every scan's pose perturbation and warp
+//! coefficients from their own (seed, scan) streams, so the result is the same for any
+//! number of threads, the same spec and seed give byte-identical files, and turning the
+//! warp on changes no noise draw: a set with zero warp has the same scan, clean and config
+//! files as one without (`meta.json` then records the zero field).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -93,6 +111,10 @@ pub const MAX_RAYS_PER_SIDE: usize = 20_000;
 
 /// Most sensors.
 pub const MAX_VIEWS: usize = 10_000;
+
+/// The `(i, j)` Legendre degrees of the calibration-warp terms `a_ij P_i(u) P_j(v)`, in the
+/// order of [`SynthScan::warp_coefficients`] (and `meta.json`'s `warp_coefficients`).
+pub const WARP_TERMS: [(usize, usize); 6] = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)];
 
 /// Where the sensors are.
 #[derive(Debug, Clone, PartialEq)]
@@ -172,6 +194,9 @@ pub struct SynthSpec {
     /// Mis-registration of the written poses: (largest rotation in degrees, largest
     /// translation in world units); off when `None`.
     pub misregistration: Option<(f64, f64)>,
+    /// RMS over each scan's hits of its smooth depth bias (calibration warp, see the module
+    /// docs), absolute or relative to the bounding radius; ≥ 0; off when `None`.
+    pub warp: Option<Sigma>,
     /// The seed of all randomness.
     pub seed: u64,
     /// What the mesh is (`sphere`, a file name, …), for `meta.json` and `set.yaml`.
@@ -190,6 +215,7 @@ impl Default for SynthSpec {
             grazing_exponent: None,
             outlier_fraction: 0.0,
             misregistration: None,
+            warp: None,
             seed: 0,
             mesh_name: "mesh".to_string(),
         }
@@ -223,6 +249,86 @@ pub struct SynthScan {
     pub outlier: Vec<bool>,
     /// Sample spacing at the mean range: angular step × mean clean range.
     pub sample_spacing: f64,
+    /// The ray grid, (columns, rows), as in [`SynthSpec::rays`].
+    pub rays: (usize, usize),
+    /// Each point's ray index `j · columns + i` (column `i`, row `j`).
+    pub ray_index: Vec<u32>,
+    /// Coefficients `a_ij` of the depth bias field, in the order of [`WARP_TERMS`], world
+    /// units; all zero without warp.
+    pub warp_coefficients: [f64; 6],
+    /// RMS of the depth bias over the scan's points (as achieved; 0 without warp or hits).
+    pub warp_rms: f64,
+}
+
+impl SynthScan {
+    /// Image coordinates `(u, v)` of point `k` (see the module docs).
+    ///
+    /// # Panics
+    ///
+    /// If `k` is not a point index.
+    pub fn point_uv(&self, k: usize) -> [f64; 2] {
+        image_uv(self.ray_index[k] as usize, self.rays)
+    }
+
+    /// The depth bias of point `k`: [`warp_bias`] at its `(u, v)` (0 without warp).
+    ///
+    /// # Panics
+    ///
+    /// If `k` is not a point index.
+    pub fn point_bias(&self, k: usize) -> f64 {
+        let [u, v] = self.point_uv(k);
+        warp_bias(&self.warp_coefficients, u, v)
+    }
+}
+
+/// Legendre polynomial `P_n(x)` for `n ≤ 2`.
+fn legendre(n: usize, x: f64) -> f64 {
+    match n {
+        0 => 1.0,
+        1 => x,
+        _ => 1.5 * x * x - 0.5,
+    }
+}
+
+/// The six basis values `P_i(u) P_j(v)` in the order of [`WARP_TERMS`].
+fn warp_basis(u: f64, v: f64) -> [f64; 6] {
+    WARP_TERMS.map(|(i, j)| legendre(i, u) * legendre(j, v))
+}
+
+/// The calibration-warp depth bias `b(u, v) = Σ a_ij P_i(u) P_j(v)` of a scan with
+/// coefficients `a` ([`SynthScan::warp_coefficients`], `meta.json`'s `warp_coefficients`)
+/// at image coordinates `(u, v)` (see the module docs).
+pub fn warp_bias(a: &[f64; 6], u: f64, v: f64) -> f64 {
+    warp_basis(u, v).iter().zip(a).map(|(b, a)| a * b).sum()
+}
+
+fn grid_coordinate(i: usize, n: usize) -> f64 {
+    if n < 2 {
+        0.0
+    } else {
+        2.0 * i as f64 / (n - 1) as f64 - 1.0
+    }
+}
+
+/// Image coordinates `(u, v)` of ray `ray = j · rays.0 + i` (column `i`, row `j`) of a
+/// `rays` grid: `u = 2 i / (nx − 1) − 1`, `v = 1 − 2 j / (ny − 1)`, 0 on an axis with one
+/// ray.
+pub fn image_uv(ray: usize, rays: (usize, usize)) -> [f64; 2] {
+    let nx = rays.0.max(1);
+    let (i, j) = (ray % nx, ray / nx);
+    [grid_coordinate(i, rays.0), -grid_coordinate(j, rays.1)]
+}
+
+/// Image coordinates `(u, v)` of the ray through sensor-frame point `p` (not the origin)
+/// of a scan with full field of view `fov_deg` (`meta.json`'s `fov_deg`): `u = 2 a / fov`,
+/// `v = 2 e / fov` with azimuth `a = atan2(x, −z)` and elevation `e = atan2(y, √(x² + z²))`.
+/// For a point of a scan's grid this is [`image_uv`] of its ray up to rounding (about
+/// 1e-12 from the degrees in `meta.json`).
+pub fn image_uv_of_direction(p: [f64; 3], fov_deg: f64) -> [f64; 2] {
+    let fov = fov_deg.to_radians();
+    let a = p[0].atan2(-p[2]);
+    let e = p[1].atan2(p[0].hypot(p[2]));
+    [2.0 * a / fov, 2.0 * e / fov]
 }
 
 /// A generated scan set with its ground truth.
@@ -290,6 +396,7 @@ pub enum SynthError {
 
 const DOMAIN_RAY: u64 = 1;
 const DOMAIN_POSE: u64 = 2;
+const DOMAIN_WARP: u64 = 3;
 
 fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -482,6 +589,11 @@ fn validate(spec: &SynthSpec) -> Result<(), SynthError> {
             ));
         }
     }
+    if let Some(Sigma::Absolute(w) | Sigma::Relative(w)) = spec.warp {
+        if !(w.is_finite() && w >= 0.0) {
+            return bad(format!("warp RMS {w} must be a finite number >= 0"));
+        }
+    }
     Ok(())
 }
 
@@ -507,6 +619,8 @@ struct Hit {
     range: f64,
     sigma: f64,
     outlier: bool,
+    ray: u32,
+    direction: [f64; 3],
 }
 
 /// What every sensor shares: the grid, the seed and the noise model.
@@ -569,6 +683,8 @@ fn scan_rows(
                     range,
                     sigma,
                     outlier,
+                    ray: ray as u32,
+                    direction: d.into(),
                 });
             }
             out
@@ -597,6 +713,45 @@ fn perturb(
     (written, deg, dt)
 }
 
+/// Draws scan `scan`'s warp coefficients, scales them so that the bias has RMS `rms` over
+/// `hits`, and adds the bias to their ranges; returns the coefficients and achieved RMS.
+fn apply_warp(
+    hits: &mut [Hit],
+    rays: (usize, usize),
+    seed: u64,
+    scan: usize,
+    rms: f64,
+) -> ([f64; 6], f64) {
+    let mut rng = stream(seed, DOMAIN_WARP, scan as u64, 0);
+    let raw: [f64; 6] = std::array::from_fn(|_| rng.normal());
+    let field_rms = |hits: &[Hit], a: &[f64; 6]| {
+        if hits.is_empty() {
+            return 0.0;
+        }
+        let sum: f64 = hits
+            .iter()
+            .map(|h| {
+                let [u, v] = image_uv(h.ray as usize, rays);
+                warp_bias(a, u, v).powi(2)
+            })
+            .sum();
+        (sum / hits.len() as f64).sqrt()
+    };
+    let raw_rms = field_rms(hits, &raw);
+    if rms == 0.0 || !(raw_rms.is_finite() && raw_rms > 0.0) {
+        return ([0.0; 6], 0.0);
+    }
+    let scale = rms / raw_rms;
+    let a = raw.map(|c| c * scale);
+    for h in hits.iter_mut() {
+        let [u, v] = image_uv(h.ray as usize, rays);
+        h.range += warp_bias(&a, u, v);
+        h.noisy = (h.range * Vector3::from(h.direction)).into();
+    }
+    let achieved = field_rms(hits, &a);
+    (a, achieved)
+}
+
 /// Simulates the scans of `mesh` described by `spec`.
 ///
 /// # Errors
@@ -617,6 +772,10 @@ pub fn generate(mesh: Mesh, spec: &SynthSpec) -> Result<SynthSet, SynthError> {
         Sigma::Absolute(s) => s,
         Sigma::Relative(f) => f * radius,
     };
+    let warp_abs = spec.warp.map(|w| match w {
+        Sigma::Absolute(s) => s,
+        Sigma::Relative(f) => f * radius,
+    });
     let scanner = Scanner {
         rays: spec.rays,
         seed: spec.seed,
@@ -647,7 +806,11 @@ pub fn generate(mesh: Mesh, spec: &SynthSpec) -> Result<SynthSet, SynthError> {
             }
         };
         let max_t = (distance + radius) * 1.01 + radius;
-        let hits = scan_rows(&index, &scanner, k, pose, fov, max_t);
+        let mut hits = scan_rows(&index, &scanner, k, pose, fov, max_t);
+        let (warp_coefficients, warp_rms) = match warp_abs {
+            Some(rms) => apply_warp(&mut hits, spec.rays, spec.seed, k, rms),
+            None => ([0.0; 6], 0.0),
+        };
         let (written_pose, perturbation_deg, dt) = match spec.misregistration {
             Some((deg, t)) => perturb(pose, centre, spec.seed, k, deg, t),
             None => (*pose, 0.0, Vector3::zeros()),
@@ -675,6 +838,10 @@ pub fn generate(mesh: Mesh, spec: &SynthSpec) -> Result<SynthSet, SynthError> {
             ray_sigma: hits.iter().map(|h| h.sigma).collect(),
             outlier: hits.iter().map(|h| h.outlier).collect(),
             sample_spacing: steps[0].max(steps[1]) * mean_range,
+            rays: spec.rays,
+            ray_index: hits.iter().map(|h| h.ray).collect(),
+            warp_coefficients,
+            warp_rms,
         });
     }
     let views_histogram = views_per_point(&scans);
@@ -836,6 +1003,20 @@ struct ScanMeta<'a> {
     perturbation_deg: f64,
     perturbation_translation: [f64; 3],
     depth_noise_rms: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    warp_coefficients: Option<[f64; 6]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    warp_rms: Option<f64>,
+}
+
+#[derive(Serialize)]
+struct WarpMeta {
+    rms_kind: &'static str,
+    rms_value: f64,
+    rms_abs: f64,
+    terms: [[usize; 2]; 6],
+    model: &'static str,
+    image_coordinates: &'static str,
 }
 
 #[derive(Serialize)]
@@ -850,6 +1031,8 @@ struct Meta<'a> {
     sensor_frame: &'static str,
     noise: NoiseMeta,
     misregistration: Option<MisregistrationMeta>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    warp: Option<WarpMeta>,
     total_points: usize,
     mean_views_per_point: f64,
     views_histogram: &'a [usize],
@@ -903,6 +1086,12 @@ impl SynthSet {
             let _ = writeln!(
                 y,
                 "# The poses below are mis-registered on purpose (see meta.json)."
+            );
+        }
+        if self.scans.iter().any(|s| s.warp_rms > 0.0) {
+            let _ = writeln!(
+                y,
+                "# Each scan's ranges carry a smooth depth bias (calibration warp; see meta.json)."
             );
         }
         y.push_str("version: 1\n\nparams:\n");
@@ -982,13 +1171,22 @@ impl SynthSet {
             .scans
             .iter()
             .map(|s| {
+                let warped = self.spec.warp.is_some();
                 let inliers: Vec<f64> = s
                     .ranges
                     .iter()
                     .zip(&s.clean)
                     .zip(&s.outlier)
-                    .filter(|(_, &o)| !o)
-                    .map(|((r, c), _)| r - Vector3::from(*c).norm())
+                    .enumerate()
+                    .filter(|(_, (_, &o))| !o)
+                    .map(|(k, ((r, c), _))| {
+                        let e = r - Vector3::from(*c).norm();
+                        if warped {
+                            e - s.point_bias(k)
+                        } else {
+                            e
+                        }
+                    })
                     .collect();
                 let rms = if inliers.is_empty() {
                     0.0
@@ -1009,6 +1207,8 @@ impl SynthSet {
                     perturbation_deg: s.perturbation_deg,
                     perturbation_translation: s.perturbation_translation,
                     depth_noise_rms: rms,
+                    warp_coefficients: warped.then_some(s.warp_coefficients),
+                    warp_rms: warped.then_some(s.warp_rms),
                 }
             })
             .collect();
@@ -1057,6 +1257,32 @@ impl SynthSet {
                             bounding-sphere centre, dR by a uniform angle in [0, max] about a \
                             random axis, |dt| uniform in [0, max] in a random direction",
                 }),
+            warp: self.spec.warp.map(|w| {
+                let (rms_kind, rms_value) = match w {
+                    Sigma::Absolute(v) => ("absolute", v),
+                    Sigma::Relative(v) => ("relative", v),
+                };
+                WarpMeta {
+                    rms_kind,
+                    rms_value,
+                    rms_abs: match w {
+                        Sigma::Absolute(v) => v,
+                        Sigma::Relative(v) => v * self.bounding_sphere.1,
+                    },
+                    terms: WARP_TERMS.map(|(i, j)| [i, j]),
+                    model:
+                        "noisy range = range + noise + b(u, v), b(u, v) = sum over terms [i, j] \
+                            of warp_coefficients[k] * P_i(u) * P_j(v), Legendre P_0 = 1, P_1 = x, \
+                            P_2 = (3x^2 - 1)/2; per scan, coefficients scaled so that the RMS of b \
+                            over the scan's points (outliers included) is rms_abs (warp_rms: as \
+                            achieved); depth_noise_rms excludes b",
+                    image_coordinates: "column i, row j of an nx x ny grid: u = 2i/(nx-1) - 1, \
+                                        v = 1 - 2j/(ny-1) (0 on an axis with one ray); u = 2a/fov, \
+                                        v = 2e/fov with the ray_grid azimuth a and elevation e; \
+                                        from a sensor-frame point (x, y, z): a = atan2(x, -z), \
+                                        e = atan2(y, sqrt(x^2 + z^2)); u = -1 left, v = +1 top",
+                }
+            }),
             total_points: self.total_points(),
             mean_views_per_point: self.mean_views_per_point,
             views_histogram: &self.views_histogram,
@@ -1493,6 +1719,265 @@ mod tests {
         assert!(set.scans[6].true_pose.translation.y < c.y);
     }
 
+    fn warp_spec(warp: Option<Sigma>, sigma: Sigma) -> SynthSpec {
+        SynthSpec {
+            views: Views::turntable(4),
+            rays: (36, 28),
+            sigma,
+            warp,
+            outlier_fraction: 0.02,
+            seed: 21,
+            ..SynthSpec::default()
+        }
+    }
+
+    fn bias_along_rays(s: &SynthScan) -> Vec<f64> {
+        s.ranges
+            .iter()
+            .zip(&s.clean)
+            .map(|(r, c)| r - Vector3::from(*c).norm())
+            .collect()
+    }
+
+    #[test]
+    fn warp_reaches_the_requested_rms() {
+        for (warp, name) in [
+            (Sigma::Relative(0.008), "torus"),
+            (Sigma::Absolute(0.003), "cad"),
+        ] {
+            let set = generate(
+                builtin(name),
+                &warp_spec(Some(warp), Sigma::Relative(0.002)),
+            )
+            .unwrap();
+            let want = match warp {
+                Sigma::Absolute(v) => v,
+                Sigma::Relative(f) => f * set.bounding_sphere.1,
+            };
+            for s in &set.scans {
+                assert!(s.points.len() > 100, "{}", s.points.len());
+                assert!(
+                    (s.warp_rms / want - 1.0).abs() < 1e-9,
+                    "{} vs {want}",
+                    s.warp_rms
+                );
+                // Recomputed from the recorded coefficients at every point.
+                let sum: f64 = (0..s.points.len()).map(|k| s.point_bias(k).powi(2)).sum();
+                let rms = (sum / s.points.len() as f64).sqrt();
+                assert!((rms / want - 1.0).abs() < 1e-9, "{rms} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn zero_warp_leaves_the_set_byte_identical() {
+        let sigma = Sigma::Relative(0.01);
+        let spec = SynthSpec {
+            misregistration: Some((0.5, 0.01)),
+            ..warp_spec(None, sigma)
+        };
+        let none = generate(builtin("torus"), &spec).unwrap();
+        let zero = generate(
+            builtin("torus"),
+            &SynthSpec {
+                warp: Some(Sigma::Absolute(0.0)),
+                ..spec.clone()
+            },
+        )
+        .unwrap();
+        let warped = generate(
+            builtin("torus"),
+            &SynthSpec {
+                warp: Some(Sigma::Relative(0.01)),
+                ..spec
+            },
+        )
+        .unwrap();
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        none.write(a.path()).unwrap();
+        zero.write(b.path()).unwrap();
+        let files = all_files(a.path());
+        assert_eq!(files, all_files(b.path()));
+        for f in &files {
+            let x = std::fs::read(a.path().join(f)).unwrap();
+            let y = std::fs::read(b.path().join(f)).unwrap();
+            if f.as_os_str() != "meta.json" {
+                assert!(x == y, "{} differs", f.display());
+                continue;
+            }
+            // meta.json differs only by the recorded (zero) warp.
+            let mut x: serde_json::Value = serde_json::from_slice(&x).unwrap();
+            let mut y: serde_json::Value = serde_json::from_slice(&y).unwrap();
+            assert!(x.get("warp").is_none());
+            assert_eq!(y["warp"]["rms_abs"], 0.0);
+            y.as_object_mut().unwrap().remove("warp");
+            for (sx, sy) in x["scans"]
+                .as_array_mut()
+                .unwrap()
+                .iter_mut()
+                .zip(y["scans"].as_array_mut().unwrap())
+            {
+                assert!(sx.get("warp_rms").is_none());
+                assert_eq!(sy["warp_rms"], 0.0);
+                assert_eq!(
+                    sy["warp_coefficients"],
+                    serde_json::json!([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+                );
+                let o = sy.as_object_mut().unwrap();
+                o.remove("warp_rms");
+                o.remove("warp_coefficients");
+            }
+            assert_eq!(x, y);
+        }
+        // A warp draws from its own stream: the same rays hit, with the same noise and
+        // outliers, and only the bias is added.
+        for (n, w) in none.scans.iter().zip(&warped.scans) {
+            assert_eq!(n.clean, w.clean);
+            assert_eq!(n.ray_index, w.ray_index);
+            assert_eq!(n.outlier, w.outlier);
+            for k in 0..n.points.len() {
+                let d = w.ranges[k] - n.ranges[k] - w.point_bias(k);
+                assert!(d.abs() < 1e-12, "{d}");
+            }
+        }
+    }
+
+    #[test]
+    fn warp_is_a_quadratic_in_image_coordinates() {
+        let set = generate(
+            builtin("sphere"),
+            &SynthSpec {
+                outlier_fraction: 0.0,
+                ..warp_spec(Some(Sigma::Relative(0.01)), Sigma::Absolute(0.0))
+            },
+        )
+        .unwrap();
+        for s in &set.scans {
+            let a = &s.warp_coefficients;
+            let bias = bias_along_rays(s);
+            let n = s.points.len();
+            for k in (0..n).step_by(7) {
+                let [u, v] = s.point_uv(k);
+                assert!((-1.0..=1.0).contains(&u) && (-1.0..=1.0).contains(&v));
+                // The explicit quadratic of the six Legendre terms.
+                let p2 = |x: f64| 1.5 * x * x - 0.5;
+                let q = a[0] + a[1] * u + a[2] * v + a[3] * p2(u) + a[4] * u * v + a[5] * p2(v);
+                assert!((bias[k] - q).abs() < 1e-12, "{} vs {q}", bias[k]);
+                assert!((warp_bias(a, u, v) - q).abs() < 1e-15);
+                // (u, v) from the ray index and from the point's direction agree.
+                for p in [s.points[k], s.clean[k]] {
+                    let [du, dv] = image_uv_of_direction(p, s.fov_deg);
+                    assert!((du - u).abs() < 1e-9 && (dv - v).abs() < 1e-9, "{du} {dv}");
+                }
+            }
+            // Smooth: neighbouring rays differ by at most the field's gradient times the
+            // grid step.
+            let bound: f64 = 2.0 * a.iter().map(|c| c.abs()).sum::<f64>() * 3.0;
+            let step = 2.0 / (set.spec.rays.0 - 1) as f64;
+            for k in 1..n {
+                if s.ray_index[k] == s.ray_index[k - 1] + 1 {
+                    assert!((bias[k] - bias[k - 1]).abs() <= bound * step + 1e-12);
+                }
+            }
+        }
+        // The grid's corners and centre.
+        assert_eq!(image_uv(0, (5, 3)), [-1.0, 1.0]);
+        assert_eq!(image_uv(4, (5, 3)), [1.0, 1.0]);
+        assert_eq!(image_uv(7, (5, 3)), [0.0, 0.0]);
+        assert_eq!(image_uv(14, (5, 3)), [1.0, -1.0]);
+        assert_eq!(image_uv(2, (3, 1)), [1.0, 0.0]);
+    }
+
+    #[test]
+    fn warp_is_deterministic_and_differs_between_scans() {
+        let spec = warp_spec(Some(Sigma::Relative(0.008)), Sigma::Relative(0.002));
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| generate(builtin("torus"), &spec).unwrap());
+        let two = generate(builtin("torus"), &spec).unwrap();
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        one.write(a.path()).unwrap();
+        two.write(b.path()).unwrap();
+        let files = all_files(a.path());
+        assert_eq!(files, all_files(b.path()));
+        for f in &files {
+            let x = std::fs::read(a.path().join(f)).unwrap();
+            let y = std::fs::read(b.path().join(f)).unwrap();
+            assert!(x == y, "{} differs", f.display());
+        }
+        // Every pair of scans has its own field.
+        for (i, s) in one.scans.iter().enumerate() {
+            for t in &one.scans[i + 1..] {
+                let d: f64 = s
+                    .warp_coefficients
+                    .iter()
+                    .zip(&t.warp_coefficients)
+                    .map(|(x, y)| (x - y).abs())
+                    .sum();
+                assert!(d > 0.1 * s.warp_rms, "{} and {}", s.name, t.name);
+            }
+        }
+        // Another seed, another field.
+        let other = generate(builtin("torus"), &SynthSpec { seed: 22, ..spec }).unwrap();
+        assert_ne!(
+            other.scans[0].warp_coefficients,
+            one.scans[0].warp_coefficients
+        );
+        // meta.json carries the coefficients and the achieved RMS of every scan.
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(a.path().join("meta.json")).unwrap())
+                .unwrap();
+        assert_eq!(meta["warp"]["terms"], serde_json::json!(WARP_TERMS));
+        for (m, s) in meta["scans"].as_array().unwrap().iter().zip(&one.scans) {
+            // (serde_json's default parser may be one ulp off the written value.)
+            let close = |x: f64, y: f64| (x - y).abs() <= 1e-15 * y.abs();
+            let c: Vec<f64> = serde_json::from_value(m["warp_coefficients"].clone()).unwrap();
+            assert_eq!(c.len(), 6);
+            for (x, y) in c.iter().zip(&s.warp_coefficients) {
+                assert!(close(*x, *y), "{x} vs {y}");
+            }
+            assert!(close(m["warp_rms"].as_f64().unwrap(), s.warp_rms));
+        }
+        let yaml = std::fs::read_to_string(a.path().join("set.yaml")).unwrap();
+        assert!(yaml.contains("calibration warp"), "{yaml}");
+    }
+
+    #[test]
+    fn warp_moves_points_along_their_rays() {
+        let set = generate(
+            builtin("cad"),
+            &warp_spec(Some(Sigma::Relative(0.01)), Sigma::Absolute(0.0)),
+        )
+        .unwrap();
+        let r = set.bounding_sphere.1;
+        for s in &set.scans {
+            let mut moved = 0.0;
+            for k in 0..s.points.len() {
+                if s.outlier[k] {
+                    continue;
+                }
+                let (p, c) = (Vector3::from(s.points[k]), Vector3::from(s.clean[k]));
+                let b = s.point_bias(k);
+                // p = c + b · (unit ray direction): along the ray, by exactly the bias.
+                assert!((p - c - b * c.normalize()).norm() < 1e-12 * r);
+                assert!((s.ranges[k] - p.norm()).abs() < 1e-12 * r);
+                moved += (p - c).norm();
+            }
+            assert!(moved > 0.0);
+        }
+        // The noise is unchanged by the warp (noise-only RMS in meta.json).
+        let dir = tempfile::tempdir().unwrap();
+        set.write(dir.path()).unwrap();
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("meta.json")).unwrap())
+                .unwrap();
+        for m in meta["scans"].as_array().unwrap() {
+            assert!(m["depth_noise_rms"].as_f64().unwrap() < 1e-12 * r);
+        }
+    }
+
     #[test]
     fn invalid_specs_are_refused() {
         let bad = [
@@ -1526,6 +2011,14 @@ mod tests {
             },
             SynthSpec {
                 misregistration: Some((f64::NAN, 0.0)),
+                ..SynthSpec::default()
+            },
+            SynthSpec {
+                warp: Some(Sigma::Relative(-0.01)),
+                ..SynthSpec::default()
+            },
+            SynthSpec {
+                warp: Some(Sigma::Absolute(f64::INFINITY)),
                 ..SynthSpec::default()
             },
         ];

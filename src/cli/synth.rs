@@ -63,6 +63,12 @@ pub struct SynthArgs {
     /// translation of up to T (world units, or with % relative to the bounding radius).
     #[arg(long, value_name = "DEG,T")]
     pub misregister: Option<String>,
+    /// Calibration warp: give each scan a smooth depth bias along its rays, a random
+    /// quadratic in its image coordinates (Legendre, degree ≤ 2) with this RMS over its
+    /// points: world units (0.002), or with a trailing % relative to the bounding-sphere
+    /// radius (0.8%). The coefficients are in meta.json; the noise draws do not change.
+    #[arg(long, value_name = "RMS|P%")]
+    pub warp: Option<String>,
     /// Seed of all randomness.
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub seed: u64,
@@ -191,6 +197,13 @@ pub fn run(args: SynthArgs) -> Result<i32> {
             Some((deg, t))
         }
     };
+    let warp = match &args.warp {
+        None => None,
+        Some(text) => Some(match parse_amount(text, "--warp")? {
+            Amount::Absolute(v) => Sigma::Absolute(v),
+            Amount::Relative(f) => Sigma::Relative(f),
+        }),
+    };
     let spec = SynthSpec {
         views,
         rays: (args.rays, args.rays),
@@ -200,6 +213,7 @@ pub fn run(args: SynthArgs) -> Result<i32> {
         grazing_exponent: args.grazing_exponent,
         outlier_fraction,
         misregistration,
+        warp,
         seed: args.seed,
         mesh_name: mesh_name.clone(),
     };
@@ -227,6 +241,16 @@ pub fn run(args: SynthArgs) -> Result<i32> {
         println!(
             "  written poses perturbed by up to {deg}° and {} world units",
             sig6(t)
+        );
+    }
+    if warp.is_some() {
+        let rms: Vec<f64> = set.scans.iter().map(|s| s.warp_rms).collect();
+        let mean = rms.iter().sum::<f64>() / rms.len().max(1) as f64;
+        println!(
+            "  calibration warp: depth bias RMS {} world units per scan ({:.3} % of the \
+             bounding radius; coefficients in meta.json)",
+            sig6(mean),
+            100.0 * mean / radius
         );
     }
     println!(
