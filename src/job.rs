@@ -648,7 +648,7 @@ pub fn run_job_with(
     if cancelled() {
         return Err(JobError::Interrupted);
     }
-    let mut notes = Vec::new();
+    let mut notes = spec.notes.clone();
     observer.phase("reading scans");
     let clock = Instant::now();
     let mut scans = load_scans(spec, &mut notes)?;
@@ -1073,6 +1073,7 @@ mod tests {
                 ascii: false,
             },
             params: crate::params::Params::default(),
+            notes: Vec::new(),
         };
         let a = fingerprint(&spec, false);
         assert_eq!(a, fingerprint(&spec, false));

@@ -177,6 +177,56 @@ impl NormalParams {
     }
 }
 
+/// How the scans' centre heights are averaged in `consensus` mode with quadric heights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FusionMode {
+    /// Each height is refused beyond 3σ of the point, the rest averaged (the first
+    /// discretisation): scans that disagree by more than their noise stay apart.
+    Guarded,
+    /// A weighted M-estimate (Tukey's biweight from the weighted median) of all scans'
+    /// heights, on the scale `max(σ, disagreement)`: scans that disagree as much as scans
+    /// of this set usually do are averaged, a scan far off the others is refused.
+    Robust,
+}
+
+/// The scale of the disagreement between scans (world units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisagreementScale {
+    /// Measured once per job before the flow: the median over ordered scan pairs of the
+    /// median distance from one scan's points to the other's local plane, where they overlap.
+    Auto,
+    /// Given, world units (≥ 0).
+    Given(f64),
+}
+
+/// Fusion of the scans' heights (`consensus` with quadric heights).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FusionParams {
+    /// Default `robust`.
+    pub mode: FusionMode,
+    /// Default `auto`.
+    pub scale: DisagreementScale,
+    /// `robust`: Tukey cutoff in units of the scale; a height further than this from the
+    /// estimate gets weight 0. In [1, 20]. Default 4.685 (95 % efficiency at a normal law).
+    pub cutoff: f64,
+}
+
+/// Refinement of the scans against each other before the flow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RegistrationMode {
+    /// The poses as given.
+    Off,
+    /// A small rigid motion per scan (rotation and translation), estimated from all
+    /// overlaps at once by robust point-to-plane least squares, averaging to zero.
+    Rigid,
+    /// A smooth depth-bias field per scan (Legendre polynomials of degree ≤ 2 in the
+    /// scan's image coordinates, along its viewing direction), estimated the same way.
+    Warp,
+}
+
 /// What to do with points whose coordinates are NaN or infinite.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -202,6 +252,10 @@ pub struct Params {
     pub normals: NormalParams,
     /// Non-finite input coordinates. Default `fail`.
     pub non_finite: NonFinitePolicy,
+    /// Fusion of the scans' heights.
+    pub fusion: FusionParams,
+    /// Refinement of the scans against each other. Default `off`.
+    pub registration: RegistrationMode,
 }
 
 impl Default for Params {
@@ -238,6 +292,12 @@ impl Default for Params {
                 inliers_only: true,
             },
             non_finite: NonFinitePolicy::Fail,
+            fusion: FusionParams {
+                mode: FusionMode::Robust,
+                scale: DisagreementScale::Auto,
+                cutoff: 4.685,
+            },
+            registration: RegistrationMode::Off,
         }
     }
 }
@@ -325,6 +385,18 @@ impl Params {
                 "normals.threshold",
                 format!("in [1, 10], got {}", nm.threshold),
             );
+        }
+        if let DisagreementScale::Given(d) = self.fusion.scale {
+            if !(d.is_finite() && d >= 0.0) {
+                bad(
+                    "fusion.scale",
+                    format!("a number ≥ 0 of world units or `auto`, got {d}"),
+                );
+            }
+        }
+        let c = self.fusion.cutoff;
+        if !(c.is_finite() && (1.0..=20.0).contains(&c)) {
+            bad("fusion.cutoff", format!("in [1, 20], got {c}"));
         }
         let f = &self.flow;
         if !(f.beta.is_finite() && f.beta >= 0.0) {

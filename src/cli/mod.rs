@@ -545,6 +545,7 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
             ascii: a.common.ascii,
         },
         params,
+        notes: Vec::new(),
     };
     job::check_outputs(&spec)?;
     let threads = init_threads(a.common.threads)?;

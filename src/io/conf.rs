@@ -6,7 +6,13 @@
 //! ```text
 //! camera tx ty tz qx qy qz qw          (ignored)
 //! bmesh  FILE tx ty tz qx qy qz qw     (one scan)
+//! mesh   NAME tx ty tz qx qy qz qw     (a support mesh, skipped)
 //! ```
+//!
+//! `mesh` lines name meshes that are not scans of the object, such as the turntable
+//! cylinder of the Stanford dragon's `dragonStandRight.conf` (`mesh dragonStandRight_cybcyl
+//! …`), which the repository does not ship; they are checked like `bmesh` lines and
+//! returned as [`ConfFile::skipped`] so the caller can say so.
 //!
 //! Stanford files rotate by the *conjugate* of the stored quaternion, so a
 //! `bmesh` line becomes [`Pose::from_stanford`]: `p_world = R(q)ᵀ · p + t`.
@@ -27,6 +33,24 @@ pub struct ConfEntry {
     pub pose: Pose,
     /// 1-based line number of the `bmesh` line.
     pub line: usize,
+}
+
+/// A `mesh` line: a support mesh that is not a scan, skipped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkippedMesh {
+    /// The mesh name as written.
+    pub name: String,
+    /// 1-based line number of the `mesh` line.
+    pub line: usize,
+}
+
+/// Everything a `.conf` file says.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ConfFile {
+    /// The scans (`bmesh` lines), in file order.
+    pub entries: Vec<ConfEntry>,
+    /// The support meshes (`mesh` lines), in file order.
+    pub skipped: Vec<SkippedMesh>,
 }
 
 /// Why a `.conf` file could not be read.
@@ -56,22 +80,35 @@ pub enum ConfError {
 /// one is refused after reading one byte more than this.
 pub const MAX_CONF_BYTES: u64 = 16 << 20;
 
-/// Reads and parses a `.conf` file (of at most [`MAX_CONF_BYTES`]).
+/// Reads and parses a `.conf` file (of at most [`MAX_CONF_BYTES`]): its scans only.
 pub fn read_conf(path: &Path) -> Result<Vec<ConfEntry>, ConfError> {
+    read_conf_file(path).map(|c| c.entries)
+}
+
+/// Reads and parses a `.conf` file (of at most [`MAX_CONF_BYTES`]): scans and skipped meshes.
+pub fn read_conf_file(path: &Path) -> Result<ConfFile, ConfError> {
     let text = crate::io::read_text_limited(path, MAX_CONF_BYTES, "Stanford .conf file").map_err(
         |source| ConfError::Io {
             path: path.to_path_buf(),
             source,
         },
     )?;
-    parse_conf(&text, path)
+    parse_conf_file(&text, path)
 }
 
-/// Parses the text of a `.conf` file; `path` is only used in error messages.
+/// Parses the text of a `.conf` file into its scans; `path` is only used in error messages.
 ///
 /// Stops at the first bad line.
 pub fn parse_conf(text: &str, path: &Path) -> Result<Vec<ConfEntry>, ConfError> {
-    let mut entries = Vec::new();
+    parse_conf_file(text, path).map(|c| c.entries)
+}
+
+/// Parses the text of a `.conf` file into its scans and skipped support meshes; `path` is
+/// only used in error messages.
+///
+/// Stops at the first bad line.
+pub fn parse_conf_file(text: &str, path: &Path) -> Result<ConfFile, ConfError> {
+    let mut out = ConfFile::default();
     for (index, raw) in text.lines().enumerate() {
         let line = index + 1;
         let syntax = |message: String| ConfError::Syntax {
@@ -93,17 +130,18 @@ pub fn parse_conf(text: &str, path: &Path) -> Result<Vec<ConfEntry>, ConfError> 
         let keyword = fields.next().unwrap_or_default();
         match keyword {
             "camera" => continue,
-            "bmesh" => {}
+            "bmesh" | "mesh" => {}
             other => {
                 return Err(syntax(format!(
-                    "unknown keyword `{other}`; expected `bmesh FILE tx ty tz qx qy qz qw` or `camera ...`"
+                    "unknown keyword `{other}`; expected `bmesh FILE tx ty tz qx qy qz qw`, `mesh NAME ...` or `camera ...`"
                 )))
             }
         }
         let rest: Vec<&str> = fields.collect();
         if rest.len() != 8 {
+            let what = if keyword == "mesh" { "NAME" } else { "FILE" };
             return Err(syntax(format!(
-                "expected `bmesh FILE tx ty tz qx qy qz qw` (a file name and 7 numbers), got {} field{} after `bmesh`",
+                "expected `{keyword} {what} tx ty tz qx qy qz qw` (a name and 7 numbers), got {} field{} after `{keyword}`",
                 rest.len(),
                 if rest.len() == 1 { "" } else { "s" }
             )));
@@ -126,9 +164,13 @@ pub fn parse_conf(text: &str, path: &Path) -> Result<Vec<ConfEntry>, ConfError> 
         let q = [numbers[3], numbers[4], numbers[5], numbers[6]];
         let pose = Pose::from_stanford(t, q)
             .map_err(|e| syntax(format!("invalid pose for `{file}`: {e}")))?;
-        entries.push(ConfEntry { file, pose, line });
+        if keyword == "mesh" {
+            out.skipped.push(SkippedMesh { name: file, line });
+        } else {
+            out.entries.push(ConfEntry { file, pose, line });
+        }
     }
-    Ok(entries)
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -230,9 +272,16 @@ mod tests {
         assert_eq!(line, 1);
         assert!(msg.contains("qw"), "{msg}");
 
-        let (line, msg) = syntax_error(&format!("{ok}mesh b.ply 0 0 0 0 0 0 1\n"));
+        let (line, msg) = syntax_error(&format!("{ok}meshes b.ply 0 0 0 0 0 0 1\n"));
         assert_eq!(line, 2);
-        assert!(msg.contains("unknown keyword `mesh`"), "{msg}");
+        assert!(msg.contains("unknown keyword `meshes`"), "{msg}");
+
+        let (line, msg) = syntax_error(&format!("{ok}mesh cyl 0 0 0 0 0 1\n"));
+        assert_eq!(line, 2);
+        assert!(
+            msg.contains("`mesh NAME") && msg.contains("got 7 fields"),
+            "{msg}"
+        );
 
         let (line, msg) = syntax_error("bmesh b.ply 0 0 0 0 0 0 0\n");
         assert_eq!(line, 1);
@@ -250,6 +299,37 @@ mod tests {
             err.to_string().starts_with("dir/x.conf:1: expected"),
             "{err}"
         );
+    }
+
+    /// The Stanford dragon's turntable sets: `camera`, then a `mesh` line naming the support
+    /// cylinder (not shipped), then `bmesh` lines, some with negative w.
+    #[test]
+    fn camera_mesh_and_negative_w_quaternions_load() {
+        let text = "camera -0.0172 -0.0936 -0.734 -0.0461723 0.970603 -0.235889 0.0124573\n\
+                    mesh dragonStandRight_cybcyl -0.00198 -0.0625 -0.0162 0.000176 0.0244 0.00247 0.9997\n\
+                    bmesh dragonStandRight_0.ply -0.00198 -0.0625 -0.0162 0.000176 0.0244 0.00247 0.9997\n\
+                    bmesh dragonStandRight_24.ply -0.0022 -0.0623 -0.0156 -0.00243 0.0244 0.203 -0.979\n";
+        let conf = parse_conf_file(text, Path::new("dragon.conf")).unwrap();
+        assert_eq!(
+            conf.skipped,
+            vec![SkippedMesh {
+                name: "dragonStandRight_cybcyl".into(),
+                line: 2
+            }]
+        );
+        assert_eq!(conf.entries.len(), 2);
+        assert_eq!(conf.entries[1].line, 4);
+        // q and −q are the same rotation: a negative w changes nothing but the sign.
+        let neg = &conf.entries[1].pose;
+        let pos = Pose::from_stanford(
+            [-0.0022, -0.0623, -0.0156],
+            [0.00243, -0.0244, -0.203, 0.979],
+        )
+        .unwrap();
+        assert!((neg.rotation - pos.rotation).abs().max() < 1e-12);
+        let r = neg.rotation;
+        assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-9);
+        assert_eq!(parse_conf(text, Path::new("d.conf")).unwrap(), conf.entries);
     }
 
     #[test]

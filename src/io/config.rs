@@ -31,8 +31,8 @@ use serde_saphyr::{Location, Spanned};
 
 use crate::io::conf::{self, ConfError};
 use crate::params::{
-    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod,
-    OwnHeight, Params, UpdateMode,
+    ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
+    NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -61,6 +61,8 @@ pub struct JobSpec {
     pub output: OutputSpec,
     /// Merged and validated parameters.
     pub params: Params,
+    /// What the loader noticed and skipped (a `.conf`'s support meshes), for the report.
+    pub notes: Vec<String>,
 }
 
 /// One scan of a job.
@@ -478,7 +480,10 @@ const PARAM_KEYS: &[&str] = &[
     "flow",
     "normals",
     "non_finite",
+    "fusion",
+    "registration",
 ];
+const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff"];
 const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas"];
 const GRID_KEYS: &[&str] = &["size", "window", "interpolation"];
 const FLOW_KEYS: &[&str] = &[
@@ -877,6 +882,48 @@ impl Checker {
             read_non_finite,
             |p, v| p.non_finite = v,
         );
+        self.param(
+            &mut layer,
+            &top,
+            scope,
+            "registration",
+            "registration",
+            read_registration,
+            |p, v| p.registration = v,
+        );
+        if let Some(n) = top.get("fusion") {
+            let path = join(scope, "fusion");
+            if let Some(s) = self.mapping(n, &path, FUSION_KEYS, true) {
+                let l = &mut layer;
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "mode",
+                    "fusion.mode",
+                    read_fusion_mode,
+                    |p, v| p.fusion.mode = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "scale",
+                    "fusion.scale",
+                    read_disagreement,
+                    |p, v| p.fusion.scale = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "cutoff",
+                    "fusion.cutoff",
+                    Checker::read_f64,
+                    |p, v| p.fusion.cutoff = v,
+                );
+            }
+        }
         if let Some(n) = top.get("neighbors") {
             let path = join(scope, "neighbors");
             if let Some(s) = self.mapping(n, &path, NEIGHBOR_KEYS, true) {
@@ -1251,6 +1298,7 @@ impl Checker {
         let mut drafts: Vec<ScanDraft> = Vec::new();
         let mut inputs: Vec<(PathBuf, String)> = Vec::new();
         let mut scans_known = true;
+        let mut notes = Vec::new();
         let conf_node = fields.get("stanford_conf");
         if let Some(n) = conf_node {
             let field = join(&path, "stanford_conf");
@@ -1263,7 +1311,7 @@ impl Checker {
                             normalize(&conf_path).display()
                         ),
                     ));
-                    if !self.read_stanford(&conf_path, n, &field, &mut drafts) {
+                    if !self.read_stanford(&conf_path, n, &field, &mut drafts, &mut notes) {
                         scans_known = false;
                     }
                 }
@@ -1391,19 +1439,32 @@ impl Checker {
             targets: targets?,
             output: output?,
             params,
+            notes,
         })
     }
 
-    /// Reads a `stanford_conf` file into `drafts`; false when it could not be read.
+    /// Reads a `stanford_conf` file into `drafts`, its skipped support meshes into `notes`;
+    /// false when it could not be read.
     fn read_stanford(
         &mut self,
         conf_path: &Path,
         node: &Node,
         field: &str,
         drafts: &mut Vec<ScanDraft>,
+        notes: &mut Vec<String>,
     ) -> bool {
-        let entries = match conf::read_conf(conf_path) {
-            Ok(entries) => entries,
+        let entries = match conf::read_conf_file(conf_path) {
+            Ok(conf) => {
+                for m in &conf.skipped {
+                    notes.push(format!(
+                        "{}:{}: skipped `mesh {}` (a support mesh, not a scan)",
+                        conf_path.display(),
+                        m.line,
+                        m.name
+                    ));
+                }
+                conf.entries
+            }
             Err(ConfError::Io { path, source }) => {
                 self.push(
                     Loc::of(node),
@@ -1870,6 +1931,40 @@ fn read_noise(cx: &mut Checker, node: &Node, path: &str) -> Option<NoiseSigma> {
             None
         }
     }
+}
+
+fn read_disagreement(cx: &mut Checker, node: &Node, path: &str) -> Option<DisagreementScale> {
+    match &node.value {
+        Value::Str(s) if s == "auto" => Some(DisagreementScale::Auto),
+        Value::Int(_) | Value::Float(_) => cx.read_f64(node, path).map(DisagreementScale::Given),
+        _ => {
+            cx.expected(node, path, "a number ≥ 0 of world units or `auto`");
+            None
+        }
+    }
+}
+
+fn read_fusion_mode(cx: &mut Checker, node: &Node, path: &str) -> Option<FusionMode> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("robust", FusionMode::Robust),
+            ("guarded", FusionMode::Guarded),
+        ],
+    )
+}
+
+fn read_registration(cx: &mut Checker, node: &Node, path: &str) -> Option<RegistrationMode> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("off", RegistrationMode::Off),
+            ("rigid", RegistrationMode::Rigid),
+            ("warp", RegistrationMode::Warp),
+        ],
+    )
 }
 
 fn read_non_finite(cx: &mut Checker, node: &Node, path: &str) -> Option<NonFinitePolicy> {
@@ -2401,6 +2496,24 @@ jobs:
         assert_eq!(names, ["a", "b", "c"]);
         assert_eq!(job.scans[0].path, dir.path().join("sub/a.ply"));
         assert_eq!(job.targets, [1, 2]);
+        assert!(job.notes.is_empty());
+
+        // A support mesh (`mesh` line) is skipped with a note naming the conf and line.
+        std::fs::write(
+            dir.path().join("sub/scans.conf"),
+            "camera 0 0 0 0 0 0 1\nmesh cyl 0 0 0 0 0 0 -1\nbmesh a.ply 0 0 0 0 0 0 1\n",
+        )
+        .unwrap();
+        let text = "version: 1\njobs:\n  - name: j\n    stanford_conf: sub/scans.conf\n    output: { merged: o.ply }\n";
+        let c = parse_config(text, &cfg).unwrap();
+        let job = &c.jobs[0];
+        assert_eq!(job.scans.len(), 1);
+        assert_eq!(job.notes.len(), 1, "{:?}", job.notes);
+        assert!(
+            job.notes[0].contains("scans.conf:2") && job.notes[0].contains("`mesh cyl`"),
+            "{}",
+            job.notes[0]
+        );
     }
 
     #[test]
