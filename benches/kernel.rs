@@ -36,6 +36,7 @@ fn kernel_with(channels: usize, normals: NormalMethod) -> KernelBench {
             name: "view",
             points: p,
             sensor: s.position,
+            rotation: beltrami::pipeline::IDENTITY_ROTATION,
             weight: None,
             sigma: None,
         })

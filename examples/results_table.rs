@@ -452,6 +452,8 @@ struct WorldScan {
     name: String,
     points: Vec<[f64; 3]>,
     sensor: [f64; 3],
+    /// The written pose's rotation, row-major.
+    rotation: [[f64; 3]; 3],
 }
 
 /// What a method produced, or why it did not.
@@ -510,6 +512,11 @@ fn params_for(base: &Params, sigma: NoiseSigma, method: Method) -> Params {
     p
 }
 
+/// A rotation matrix as rows.
+fn rows(r: &nalgebra::Matrix3<f64>) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|i| [r[(i, 0)], r[(i, 1)], r[(i, 2)]])
+}
+
 fn inputs(scans: &[WorldScan]) -> Vec<ScanInput<'_>> {
     scans
         .iter()
@@ -517,6 +524,7 @@ fn inputs(scans: &[WorldScan]) -> Vec<ScanInput<'_>> {
             name: &s.name,
             points: &s.points,
             sensor: s.sensor,
+            rotation: s.rotation,
             weight: None,
             sigma: None,
         })
@@ -574,6 +582,7 @@ fn run_method(
                 points: scans.iter().flat_map(|s| s.points.clone()).collect(),
                 // Only the normals' sign depends on it, not the positions.
                 sensor: scans[0].sensor,
+                rotation: scans[0].rotation,
             };
             let out = denoise(
                 &inputs(std::slice::from_ref(&merged)),
@@ -632,6 +641,7 @@ fn world_scans(set: &SynthSet) -> Vec<WorldScan> {
                 .map(|p| s.written_pose.apply(&Vector3::from(*p)).into())
                 .collect(),
             sensor: s.written_pose.translation.into(),
+            rotation: rows(&s.written_pose.rotation),
         })
         .collect()
 }
@@ -736,6 +746,7 @@ fn real_bunny(opts: &Options, base: &Params, root: &Path) -> Result<Row> {
             name: e.file.trim_end_matches(".ply").to_string(),
             points,
             sensor: e.pose.translation.into(),
+            rotation: rows(&e.pose.rotation),
         });
     }
     let mesh = load_mesh("bunny", root)?;

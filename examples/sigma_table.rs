@@ -148,6 +148,7 @@ fn auto_sigma(scans: &[(Vec<[f64; 3]>, [f64; 3])]) -> (f64, f64, f64, f64) {
             name: "scan",
             points,
             sensor: *sensor,
+            rotation: beltrami::pipeline::IDENTITY_ROTATION,
             weight: None,
             sigma: None,
         })
@@ -304,6 +305,7 @@ fn real() {
             name,
             points,
             sensor: *sensor,
+            rotation: beltrami::pipeline::IDENTITY_ROTATION,
             weight: None,
             sigma: None,
         })

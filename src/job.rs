@@ -694,6 +694,10 @@ pub fn run_job_with(
             name: &s.name,
             points: &s.world,
             sensor: [t.x, t.y, t.z],
+            rotation: [0, 1, 2].map(|i| {
+                let r = &s.pose.rotation;
+                [r[(i, 0)], r[(i, 1)], r[(i, 2)]]
+            }),
             weight: s.weight,
             sigma: s.sigma,
         })

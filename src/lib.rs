@@ -9,7 +9,7 @@
 //!
 //! ```
 //! use beltrami::params::{NoiseSigma, Params};
-//! use beltrami::pipeline::{denoise, ScanInput, Silent};
+//! use beltrami::pipeline::{denoise, ScanInput, Silent, IDENTITY_ROTATION};
 //! use beltrami::synthetic::{ring_sensors, rms_distance, scan, Rng, Shape};
 //!
 //! let shape = Shape::Sphere { centre: [0.0; 3], radius: 1.0 };
@@ -19,7 +19,7 @@
 //! let inputs: Vec<ScanInput> = scans
 //!     .iter()
 //!     .zip(&sensors)
-//!     .map(|(p, s)| ScanInput { name: "view", points: p, sensor: s.position, weight: None, sigma: None })
+//!     .map(|(p, s)| ScanInput { name: "view", points: p, sensor: s.position, rotation: IDENTITY_ROTATION, weight: None, sigma: None })
 //!     .collect();
 //! let mut params = Params::default();
 //! params.noise_sigma = NoiseSigma::Given(0.01);
@@ -30,8 +30,10 @@
 //! ```
 pub mod beltrami;
 pub mod eval;
+pub mod flow;
 pub mod frame;
 pub mod grid;
+pub mod interscan;
 pub mod io;
 pub mod job;
 pub mod mesh;

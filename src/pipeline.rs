@@ -16,20 +16,26 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::beltrami::{Block, Channel, Metric};
+use crate::flow::fusion;
+use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, ScanGeometry};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::splat::splat_block;
+use crate::interscan;
 use crate::neighborhood::{IndexError, NeighborLists, Scales, ScanIndex};
 use crate::noise;
 use crate::normals::{
     point_seed, robust_normal, CovarianceAccumulator, RobustScratch, UNSTABLE_PLANARITY,
 };
 use crate::params::{
-    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params,
-    UpdateMode,
+    ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
+    NormalMethod, OwnHeight, Params, RegistrationMode, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
+
+/// The identity rotation, for scans given in the world frame.
+pub const IDENTITY_ROTATION: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 /// One scan as the algorithm sees it.
 #[derive(Debug, Clone, Copy)]
@@ -40,6 +46,9 @@ pub struct ScanInput<'a> {
     pub points: &'a [[f64; 3]],
     /// Sensor position in the world frame (the pose's translation).
     pub sensor: [f64; 3],
+    /// The pose's rotation (scan frame → world), row-major: its third column is the scan's
+    /// depth axis. Only `registration: warp` reads it.
+    pub rotation: [[f64; 3]; 3],
     /// Channel weight `ω_c` in `consensus` (> 0); `None`: `1 / σ_c²`.
     pub weight: Option<f64>,
     /// This scan's noise level σ_c, if known; otherwise its `auto` estimate, or the job's σ.
@@ -128,6 +137,8 @@ pub struct PhaseTimings {
     pub trees_s: f64,
     /// Noise estimate (0 when σ is given).
     pub sigma_s: f64,
+    /// Registration of the scans against each other (0 with `registration: off`).
+    pub registration_s: f64,
     /// `r_kmin` and the scales.
     pub scales_s: f64,
     /// Neighbour lists.
@@ -143,6 +154,13 @@ pub struct DenoiseReport {
     pub sigma: f64,
     /// Whether σ was estimated (`auto`).
     pub sigma_estimated: bool,
+    /// The scans' disagreement (`fusion.scale`; measured with `auto`), world units; 0 with
+    /// `guarded` fusion or a single scan.
+    pub disagreement: f64,
+    /// The robust fusion's scale `max(σ, disagreement)`; 0 with `guarded` fusion.
+    pub fusion_scale: f64,
+    /// What `registration` did (absent with `off`).
+    pub registration: Option<RegistrationReport>,
     /// Per-scan σ estimates (only with `auto`).
     pub sigma_per_scan: Vec<Option<f64>>,
     /// Channel weights `ω_c` used in `consensus`.
@@ -190,6 +208,8 @@ fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
 /// Everything fixed for a job before the iterations: trees, σ, scales, lists.
 struct Setup {
     sigma: f64,
+    disagreement: f64,
+    registration: Option<RegistrationReport>,
     sigma_per_scan: Vec<Option<f64>>,
     line_of_sight: Vec<bool>,
     scales: Scales,
@@ -262,6 +282,70 @@ fn setup(
         .collect();
     timings.sigma_s = clock.elapsed().as_secs_f64();
 
+    // Refinement of the scans against each other: the rest of the job sees the corrected
+    // points (the trees are rebuilt on them).
+    let clock = Instant::now();
+    let (registered, registration) =
+        if params.registration != RegistrationMode::Off && scans.len() > 1 {
+            observer.phase("registering the scans against each other");
+            let geometry: Vec<ScanGeometry> = scans
+                .iter()
+                .zip(&line_of_sight)
+                .map(|(s, &los)| ScanGeometry {
+                    points: s.points,
+                    sensor: s.sensor,
+                    rotation: s.rotation,
+                    perspective: los,
+                })
+                .collect();
+            let (points, report) = registration::register(
+                &geometry,
+                params.registration,
+                &RegistrationOptions::default(),
+            );
+            (Some(points), Some(report))
+        } else {
+            (None, None)
+        };
+    let registered_inputs: Vec<ScanInput<'_>>;
+    let mut indexes = indexes;
+    let scans: &[ScanInput<'_>] = match &registered {
+        Some(points) => {
+            registered_inputs = scans
+                .iter()
+                .zip(points)
+                .map(|(s, p)| ScanInput { points: p, ..*s })
+                .collect();
+            go_on(observer)?;
+            indexes = registered_inputs
+                .par_iter()
+                .map(|s| {
+                    ScanIndex::build(s.points).map_err(|source| PipelineError::Index {
+                        scan: s.name.to_string(),
+                        source,
+                    })
+                })
+                .collect::<Result<_, _>>()?;
+            &registered_inputs
+        }
+        None => scans,
+    };
+    timings.registration_s = clock.elapsed().as_secs_f64();
+    go_on(observer)?;
+
+    let quadric_consensus = params.flow.update == UpdateMode::Consensus
+        && params.flow.consensus_heights == ConsensusHeights::Quadric;
+    let disagreement = match (params.fusion.mode, params.fusion.scale) {
+        (FusionMode::Guarded, _) => 0.0,
+        (FusionMode::Robust, DisagreementScale::Given(d)) => d,
+        (FusionMode::Robust, DisagreementScale::Auto) if quadric_consensus && scans.len() > 1 => {
+            observer.phase("measuring inter-scan disagreement");
+            measure_disagreement(scans)
+        }
+        (FusionMode::Robust, DisagreementScale::Auto) => 0.0,
+    };
+    go_on(observer)?;
+
     observer.phase("neighbourhood scales");
     let clock = Instant::now();
     let scales = compute_scales(scans, &indexes, params, sigma);
@@ -295,6 +379,8 @@ fn setup(
     go_on(observer)?;
     Ok(Setup {
         sigma,
+        disagreement,
+        registration,
         sigma_per_scan,
         line_of_sight,
         scales,
@@ -315,6 +401,8 @@ pub fn denoise(
 ) -> Result<Outcome, PipelineError> {
     let Setup {
         sigma,
+        disagreement,
+        registration,
         sigma_per_scan,
         line_of_sight,
         scales,
@@ -334,12 +422,14 @@ pub fn denoise(
         sigma,
         &sigma_per_scan,
         &line_of_sight,
+        disagreement,
     );
     let run = flow.run(all, &target_points, &lists, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
     }
     let flow_weights = flow.weights.clone();
+    let fusion_scale = flow.fusion_scale;
     timings.iterations_s = clock.elapsed().as_secs_f64();
 
     let mut positions = Vec::with_capacity(targets.len());
@@ -381,6 +471,9 @@ pub fn denoise(
         report: DenoiseReport {
             sigma,
             sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
+            disagreement,
+            fusion_scale,
+            registration,
             weights: flow_weights,
             line_of_sight,
             sigma_per_scan,
@@ -393,6 +486,26 @@ pub fn denoise(
             timings,
         },
     })
+}
+
+/// The scans' disagreement where they overlap: the median over ordered scan pairs of the
+/// median distance from one scan's points to the other's local plane
+/// ([`crate::interscan`]); 0 when no pair overlaps. The median over pairs, so that one scan
+/// far off the others (a few of the pairs) does not set the scale that refuses it.
+fn measure_disagreement(scans: &[ScanInput<'_>]) -> f64 {
+    let points: Vec<&[[f64; 3]]> = scans.iter().map(|s| s.points).collect();
+    let r = interscan::inter_scan_residual(&points);
+    let mut medians: Vec<f64> = r.pairs.iter().filter_map(|p| p.median).collect();
+    if medians.is_empty() {
+        return 0.0;
+    }
+    medians.sort_by(f64::total_cmp);
+    let n = medians.len();
+    if n % 2 == 1 {
+        medians[n / 2]
+    } else {
+        0.5 * (medians[n / 2 - 1] + medians[n / 2])
+    }
 }
 
 /// Points sampled per scan for the σ estimate.
@@ -595,6 +708,11 @@ struct Flow {
     spacing: f64,
     radius: f64,
     sigma: f64,
+    /// Largest |H_c| a quadric fit may give: 3σ (`fusion.mode: guarded`) or R (`robust`,
+    /// which weighs the heights against each other instead).
+    height_limit: f64,
+    /// `robust` fusion: the biweight's scale `max(σ, disagreement)`, world units; 0 for `guarded`.
+    fusion_scale: f64,
     sensors: Vec<Vector3<f64>>,
     /// Per scan: move its points along their line of sight (resolved `flow.direction`).
     line_of_sight: Vec<bool>,
@@ -648,6 +766,12 @@ struct Scratch {
     /// Per neighbour of the union (channel order): kept for resampling.
     keep: Vec<bool>,
     metric: Vec<[f64; 4]>,
+    /// Fusion: per contributing channel its height (+ flow step), weight, robust factor.
+    fuse_h: Vec<f64>,
+    fuse_v: Vec<f64>,
+    fuse_w: Vec<f64>,
+    fuse_f: Vec<f64>,
+    fuse_order: Vec<usize>,
 }
 
 impl Scratch {
@@ -666,6 +790,11 @@ impl Scratch {
             robust: RobustScratch::default(),
             keep: Vec::new(),
             metric: Vec::new(),
+            fuse_h: Vec::new(),
+            fuse_v: Vec::new(),
+            fuse_w: Vec::new(),
+            fuse_f: Vec::new(),
+            fuse_order: Vec::new(),
         }
     }
 }
@@ -678,8 +807,10 @@ impl Flow {
         sigma: f64,
         sigma_per_scan: &[Option<f64>],
         line_of_sight: &[bool],
+        disagreement: f64,
     ) -> Self {
         let radius = scales.radius;
+        let robust = params.fusion.mode == FusionMode::Robust;
         let spacing = 2.0 * radius / (params.grid.size - 1) as f64;
         let k_min = params.neighbors.k_min as f64;
         Flow {
@@ -689,6 +820,8 @@ impl Flow {
             spacing,
             radius,
             sigma,
+            height_limit: if robust { radius } else { 3.0 * sigma },
+            fusion_scale: if robust { sigma.max(disagreement) } else { 0.0 },
             sensors: scans.iter().map(|s| Vector3::from(s.sensor)).collect(),
             line_of_sight: line_of_sight.to_vec(),
             weights: scans
@@ -846,9 +979,9 @@ impl Flow {
     }
 
     /// A scan's centre height from its guarded quadric fit (`quadric::centre_height`),
-    /// refused beyond 3σ.
+    /// refused beyond the height limit (3σ with `guarded` fusion, R with `robust`).
     fn fitted_height(&self, xs: &[f64], ys: &[f64], hs: &[f64]) -> Option<f64> {
-        quadric::centre_height(xs, ys, hs, self.radius).filter(|h| h.abs() <= 3.0 * self.sigma)
+        quadric::centre_height(xs, ys, hs, self.radius).filter(|h| h.abs() <= self.height_limit)
     }
 
     /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
@@ -904,9 +1037,13 @@ impl Flow {
                         (h ^ j as u64).wrapping_mul(0x0000_0100_0000_01b3)
                     });
                 let mut rng = Rng::new(point_seed(nrm.seed, key, iteration as u64));
+                // The inlier threshold's floor: the noise, or the scans' disagreement where
+                // it is larger, so that another scan offset by it is not cut away before
+                // the fusion weighs it.
+                let floor = self.sigma.max(self.fusion_scale);
                 let est = robust_normal(
                     &s.relative,
-                    self.sigma,
+                    floor,
                     &nrm.robust(),
                     &mut rng,
                     prev_normal,
@@ -1063,6 +1200,9 @@ impl Flow {
             }
             UpdateMode::Consensus => {
                 let (mut num, mut den) = (0.0, 0.0);
+                s.fuse_h.clear();
+                s.fuse_v.clear();
+                s.fuse_w.clear();
                 for c in 0..channels {
                     let Some(h) = s.height[c] else { continue };
                     if c != own && !quadric_heights && !s.takes_part[c] {
@@ -1085,6 +1225,26 @@ impl Flow {
                         };
                     num += wgt * (h + step);
                     den += wgt;
+                    s.fuse_h.push(h);
+                    s.fuse_v.push(h + step);
+                    s.fuse_w.push(wgt);
+                }
+                if quadric_heights && self.fusion_scale > 0.0 && s.fuse_h.len() > 1 {
+                    // Robust fusion: the biweight factors of the heights weigh (H_c + step).
+                    fusion::biweight(
+                        &s.fuse_h,
+                        &s.fuse_w,
+                        self.fusion_scale,
+                        self.params.fusion.cutoff,
+                        &mut s.fuse_f,
+                        &mut s.fuse_order,
+                    );
+                    (num, den) = (0.0, 0.0);
+                    for k in 0..s.fuse_h.len() {
+                        let w = s.fuse_w[k] * s.fuse_f[k];
+                        num += w * s.fuse_v[k];
+                        den += w;
+                    }
                 }
                 let others = (0..channels).any(|c| c != own && s.height[c].is_some());
                 if !(s.takes_part[own] || (quadric_heights && others)) || den <= 0.0 {
@@ -1159,6 +1319,7 @@ impl KernelBench {
             st.sigma,
             &st.sigma_per_scan,
             &st.line_of_sight,
+            st.disagreement,
         );
         let normals = st
             .target_points
@@ -1227,6 +1388,7 @@ mod tests {
             name: "s",
             points,
             sensor,
+            rotation: IDENTITY_ROTATION,
             weight: None,
             sigma: None,
         }];
@@ -1509,6 +1671,7 @@ mod direction_tests {
                 name: "plane",
                 points: &pts,
                 sensor: sensor.into(),
+                rotation: IDENTITY_ROTATION,
                 weight: None,
                 sigma: None,
             }];
@@ -1562,6 +1725,7 @@ mod weight_tests {
                 name: "a",
                 points: &a,
                 sensor: [0.1, 0.1, 1.0],
+                rotation: IDENTITY_ROTATION,
                 weight: None,
                 sigma: Some(0.002),
             },
@@ -1569,6 +1733,7 @@ mod weight_tests {
                 name: "b",
                 points: &b,
                 sensor: [0.1, 0.1, 1.0],
+                rotation: IDENTITY_ROTATION,
                 weight: weight_b,
                 sigma: sigma_b,
             },
@@ -1580,6 +1745,110 @@ mod weight_tests {
             .map(|p| p[2])
             .collect();
         inner.iter().sum::<f64>() / inner.len() as f64
+    }
+
+    /// A 30 × 30 grid (spacing 0.01) at height `z` with depth noise σ, seeded.
+    fn noisy_plane(z: f64, sigma: f64, seed: u64) -> Vec<[f64; 3]> {
+        let mut rng = Rng::new(seed);
+        let mut v = Vec::new();
+        for i in 0..30 {
+            for j in 0..30 {
+                let jitter = [rng.uniform() - 0.5, rng.uniform() - 0.5];
+                v.push([
+                    (i as f64 + jitter[0] * 0.5) * 0.01,
+                    (j as f64 + jitter[1] * 0.5) * 0.01,
+                    z + sigma * rng.normal(),
+                ]);
+            }
+        }
+        v
+    }
+
+    /// Mean height of each scan's interior points (away from the grid border) after `params`.
+    fn fused_heights(planes: &[Vec<[f64; 3]>], params: &Params) -> (Vec<f64>, Outcome) {
+        let scans: Vec<ScanInput> = planes
+            .iter()
+            .map(|p| ScanInput {
+                name: "s",
+                points: p,
+                sensor: [0.15, 0.15, 1.0],
+                rotation: IDENTITY_ROTATION,
+                weight: None,
+                sigma: None,
+            })
+            .collect();
+        let targets: Vec<usize> = (0..planes.len()).collect();
+        let out = denoise(&scans, &targets, params, &Silent).unwrap();
+        let means = out
+            .positions
+            .iter()
+            .map(|ps| {
+                let inner: Vec<f64> = ps
+                    .iter()
+                    .filter(|p| (0.07..0.22).contains(&p[0]) && (0.07..0.22).contains(&p[1]))
+                    .map(|p| p[2])
+                    .collect();
+                inner.iter().sum::<f64>() / inner.len() as f64
+            })
+            .collect();
+        (means, out)
+    }
+
+    fn fusion_params(sigma: f64) -> Params {
+        let mut params = Params::default();
+        params.noise_sigma = NoiseSigma::Given(sigma);
+        params
+    }
+
+    /// Issue 17: two scans 8σ apart (more than their noise) are fused, not kept apart.
+    #[test]
+    fn two_scans_offset_by_8_sigma_meet_near_the_midpoint() {
+        let sigma = 0.0005;
+        let planes = [
+            noisy_plane(0.0, sigma, 1),
+            noisy_plane(8.0 * sigma, sigma, 2),
+        ];
+        let (h, out) = fused_heights(&planes, &fusion_params(sigma));
+        let mid = 4.0 * sigma;
+        assert!(
+            (h[0] - h[1]).abs() < sigma && (h[0] - mid).abs() < sigma && (h[1] - mid).abs() < sigma,
+            "heights {h:?} (σ = {sigma}), disagreement {}",
+            out.report.disagreement
+        );
+        assert!(
+            out.report.disagreement > 6.0 * sigma,
+            "{}",
+            out.report.disagreement
+        );
+        // The first discretisation's 3σ guard keeps them apart.
+        let mut guarded = fusion_params(sigma);
+        guarded.fusion.mode = FusionMode::Guarded;
+        let (g, _) = fused_heights(&planes, &guarded);
+        assert!((g[1] - g[0]).abs() > 6.0 * sigma, "guarded: {g:?}");
+    }
+
+    /// Issue 17: one scan 20σ off among five does not drag the other four.
+    #[test]
+    fn one_scan_offset_by_20_sigma_does_not_drag_four_others() {
+        let sigma = 0.0005;
+        let mut planes: Vec<_> = (0..4).map(|k| noisy_plane(0.0, sigma, 10 + k)).collect();
+        let (alone, _) = fused_heights(&planes, &fusion_params(sigma));
+        planes.push(noisy_plane(20.0 * sigma, sigma, 20));
+        let (h, out) = fused_heights(&planes, &fusion_params(sigma));
+        for k in 0..4 {
+            assert!(
+                h[k].abs() < 0.5 * sigma && (h[k] - alone[k]).abs() < 0.5 * sigma,
+                "scan {k}: {} with the outlier scan, {} without (σ = {sigma}); disagreement {}",
+                h[k],
+                alone[k],
+                out.report.disagreement
+            );
+        }
+        assert!(
+            out.report.disagreement < 2.0 * sigma,
+            "{}",
+            out.report.disagreement
+        );
     }
 
     #[test]

@@ -1,0 +1,685 @@
+//! Refinement of the scans against each other before the flow (`registration`).
+//!
+//! Averaging alone leaves the mean of the few scans that see a point, so a smooth error that
+//! every scan carries (a calibration warp, a small residual pose error) survives it at about
+//! 1/√k of its size. Here every overlap between two scans is an observation of the
+//! difference of their errors, and all of them are solved at once:
+//!
+//! * for up to [`RegistrationOptions::samples`] points `p` of scan a and every other scan b
+//!   that covers `p` (b's nearest point within `coverage_spacings` of b's sample spacing),
+//!   the signed distance `r = n · (p − q̄)` from `p` to the PCA plane (centroid `q̄`, normal
+//!   `n`) of its `neighbours` nearest points in b;
+//! * each scan's error is a displacement `J_i x_c` of its point i, linear in six parameters
+//!   `x_c`: with `rigid` a small rotation about the scan's centroid and a translation, with
+//!   `warp` a depth-bias field `Σ_k x_ck L_k(u, v)` along the point's viewing direction, the
+//!   `L_k` the Legendre polynomials of total degree ≤ 2 in the scan's image coordinates
+//!   scaled to [−1, 1] (a range scanner's calibration error is smooth over its image);
+//! * corrected, the two points lie on one surface: `n·J_a(p) x_a − n·J_b(q) x_b = r`;
+//! * the gauge: only differences between scans are observed, so the parameters of all scans
+//!   sum to zero term by term (a motion or bias common to all scans stays);
+//! * a weighted least-squares solve with Tukey weights on the residuals' robust scale,
+//!   reweighted [`RegistrationOptions::reweightings`] times, and the whole repeated for
+//!   [`RegistrationOptions::rounds`] rounds with new correspondences.
+//!
+//! Viewing direction and image coordinates: for a scan whose sensor is known (`perspective`,
+//! the pose's translation placed apart from the scan) the ray from the sensor and the ray's
+//! slopes in the scan frame (x/z, y/z); otherwise the scan frame's z axis (the depth axis of
+//! range-scanner exports such as the Stanford scans) and the scan-frame x, y. The space of
+//! polynomials of total degree ≤ 2 does not change under an affine change of image
+//! coordinates, so the field does not depend on how the image axes are turned or scaled.
+//!
+//! Pure computation, parallel, with the normal equations summed in a fixed order: the
+//! result is the same for any thread count.
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::neighborhood::ScanIndex;
+use crate::normals::CovarianceAccumulator;
+use crate::params::RegistrationMode;
+
+/// Parameters per scan.
+pub const TERMS: usize = 6;
+
+/// One scan as the registration sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct ScanGeometry<'a> {
+    /// World-frame points, all finite.
+    pub points: &'a [[f64; 3]],
+    /// The pose's translation, world frame.
+    pub sensor: [f64; 3],
+    /// The pose's rotation (scan frame → world), row-major.
+    pub rotation: [[f64; 3]; 3],
+    /// Whether `sensor` is the sensor position (rays from it); else the scan frame's z axis.
+    pub perspective: bool,
+}
+
+/// Knobs of the solve; the defaults are what `registration` uses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RegistrationOptions {
+    /// Sampled points per scan (evenly strided). Default 3,000.
+    pub samples: usize,
+    /// Nearest points of the other scan for its local plane. Default 10.
+    pub neighbours: usize,
+    /// Coverage: the other scan's nearest point within this many of its sample spacings.
+    /// Default 4.
+    pub coverage_spacings: f64,
+    /// Rounds of correspondences and solve. Default 3.
+    pub rounds: usize,
+    /// Tukey reweightings per round. Default 3.
+    pub reweightings: usize,
+    /// Tukey cutoff in robust standard deviations (1.4826 · MAD). Default 4.685.
+    pub cutoff: f64,
+}
+
+impl Default for RegistrationOptions {
+    fn default() -> Self {
+        RegistrationOptions {
+            samples: 3_000,
+            neighbours: 10,
+            coverage_spacings: 4.0,
+            rounds: 3,
+            reweightings: 3,
+            cutoff: 4.685,
+        }
+    }
+}
+
+/// What the registration did to one scan.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScanCorrection {
+    /// Root-mean-square length of the displacement applied to its points, world units.
+    pub rms_move: f64,
+    /// Largest displacement applied, world units.
+    pub max_move: f64,
+    /// `rigid`: rotation angle, degrees (0 with `warp`).
+    pub rotation_deg: f64,
+    /// `rigid`: translation of its centroid, world units (zero with `warp`).
+    pub translation: [f64; 3],
+    /// The six parameters accumulated over the rounds (`warp`: the Legendre coefficients,
+    /// world units, in the order 1, u, v, P₂(u), uv, P₂(v); `rigid`: rotation vector times
+    /// the scan's extent, then translation).
+    pub parameters: [f64; TERMS],
+    /// Overlap observations of this scan (as a or b) in the last round.
+    pub observations: usize,
+}
+
+/// What the registration did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RegistrationReport {
+    /// `rigid` or `warp`.
+    pub mode: RegistrationMode,
+    /// Median |signed distance| over all overlap observations before, world units.
+    pub residual_before: Option<f64>,
+    /// The same after the correction (new correspondences), world units.
+    pub residual_after: Option<f64>,
+    /// Per scan.
+    pub scans: Vec<ScanCorrection>,
+    /// The options used.
+    pub options: RegistrationOptions,
+}
+
+/// Per-scan fixed geometry of the error model.
+struct Model {
+    /// Per point: image coordinates in [−1, 1] (`warp`).
+    uv: Vec<[f64; 2]>,
+    /// Per point: unit viewing direction (`warp`); empty for `rigid`.
+    dirs: Vec<Vector3<f64>>,
+    /// `rigid`: centre of rotation and the length that scales the rotation parameters.
+    centre: Vector3<f64>,
+    extent: f64,
+}
+
+impl Model {
+    fn new(s: &ScanGeometry<'_>, mode: RegistrationMode) -> Model {
+        let n = s.points.len();
+        let mut centre = Vector3::zeros();
+        for p in s.points {
+            centre += Vector3::from(*p);
+        }
+        centre /= n.max(1) as f64;
+        let extent = s
+            .points
+            .iter()
+            .map(|p| (Vector3::from(*p) - centre).norm())
+            .fold(0.0, f64::max)
+            .max(f64::MIN_POSITIVE);
+        if mode != RegistrationMode::Warp {
+            return Model {
+                uv: Vec::new(),
+                dirs: Vec::new(),
+                centre,
+                extent,
+            };
+        }
+        let r = Matrix3::from_row_slice(&s.rotation.concat());
+        let axis = r.column(2).into_owned();
+        let t = Vector3::from(s.sensor);
+        let mut uv = Vec::with_capacity(n);
+        let mut dirs = Vec::with_capacity(n);
+        for p in s.points {
+            let w = Vector3::from(*p) - t;
+            let local = r.transpose() * w;
+            if s.perspective {
+                let z = if local.z.abs() > 0.0 {
+                    local.z.abs()
+                } else {
+                    f64::MIN_POSITIVE
+                };
+                uv.push([local.x / z, local.y / z]);
+                dirs.push(w.try_normalize(0.0).unwrap_or(axis));
+            } else {
+                uv.push([local.x, local.y]);
+                dirs.push(axis);
+            }
+        }
+        // Scale each image coordinate to [−1, 1] over the scan.
+        for a in 0..2 {
+            let (lo, hi) = uv
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), q| {
+                    (lo.min(q[a]), hi.max(q[a]))
+                });
+            let half = 0.5 * (hi - lo);
+            let mid = 0.5 * (hi + lo);
+            for q in &mut uv {
+                q[a] = if half > 0.0 { (q[a] - mid) / half } else { 0.0 };
+            }
+        }
+        Model {
+            uv,
+            dirs,
+            centre,
+            extent,
+        }
+    }
+
+    /// `nᵀ J_i`: how the signed distance along `n` changes with each parameter.
+    fn row(
+        &self,
+        mode: RegistrationMode,
+        i: usize,
+        p: &Vector3<f64>,
+        n: &Vector3<f64>,
+    ) -> [f64; TERMS] {
+        match mode {
+            RegistrationMode::Warp => {
+                let [u, v] = self.uv[i];
+                let c = n.dot(&self.dirs[i]);
+                let l = legendre(u, v);
+                l.map(|x| c * x)
+            }
+            _ => {
+                // Displacement ω × (p − centre) + t with ω = x[0..3] / extent.
+                let d = p - self.centre;
+                let m = d.cross(n) / self.extent; // n · (ω × d) = ω · (d × n)
+                [m.x, m.y, m.z, n.x, n.y, n.z]
+            }
+        }
+    }
+
+    /// The displacement `J_i x` of point i (at position p) for parameters x.
+    fn displacement(
+        &self,
+        mode: RegistrationMode,
+        i: usize,
+        p: &Vector3<f64>,
+        x: &[f64],
+    ) -> Vector3<f64> {
+        match mode {
+            RegistrationMode::Warp => {
+                let [u, v] = self.uv[i];
+                let l = legendre(u, v);
+                let f: f64 = l.iter().zip(x).map(|(a, b)| a * b).sum();
+                self.dirs[i] * f
+            }
+            _ => {
+                let w = Vector3::new(x[0], x[1], x[2]) / self.extent;
+                w.cross(&(p - self.centre)) + Vector3::new(x[3], x[4], x[5])
+            }
+        }
+    }
+}
+
+/// The Legendre polynomials of total degree ≤ 2: 1, u, v, P₂(u), u v, P₂(v).
+pub fn legendre(u: f64, v: f64) -> [f64; TERMS] {
+    [
+        1.0,
+        u,
+        v,
+        0.5 * (3.0 * u * u - 1.0),
+        u * v,
+        0.5 * (3.0 * v * v - 1.0),
+    ]
+}
+
+/// One overlap observation: point i of scan a against scan b's plane near its point j.
+#[derive(Debug, Clone, Copy)]
+struct Observation {
+    a: u32,
+    b: u32,
+    ra: [f64; TERMS],
+    rb: [f64; TERMS],
+    r: f64,
+}
+
+/// Refines `scans` against each other; returns the corrected points per scan and the report.
+/// `Off` (or fewer than two scans) returns the points unchanged.
+pub fn register(
+    scans: &[ScanGeometry<'_>],
+    mode: RegistrationMode,
+    opts: &RegistrationOptions,
+) -> (Vec<Vec<[f64; 3]>>, RegistrationReport) {
+    let n_scans = scans.len();
+    let mut cur: Vec<Vec<[f64; 3]>> = scans.iter().map(|s| s.points.to_vec()).collect();
+    let mut report = RegistrationReport {
+        mode,
+        residual_before: None,
+        residual_after: None,
+        scans: vec![
+            ScanCorrection {
+                rms_move: 0.0,
+                max_move: 0.0,
+                rotation_deg: 0.0,
+                translation: [0.0; 3],
+                parameters: [0.0; TERMS],
+                observations: 0,
+            };
+            n_scans
+        ],
+        options: *opts,
+    };
+    if mode == RegistrationMode::Off || n_scans < 2 {
+        return (cur, report);
+    }
+    let models: Vec<Model> = scans.par_iter().map(|s| Model::new(s, mode)).collect();
+    let mut total = vec![[0.0; TERMS]; n_scans];
+    for round in 0..=opts.rounds {
+        let obs = observations(&cur, &models, mode, opts);
+        let med = median_abs(obs.iter().map(|o| o.r));
+        if round == 0 {
+            report.residual_before = med;
+        }
+        if round == opts.rounds {
+            report.residual_after = med;
+            for (c, sc) in report.scans.iter_mut().enumerate() {
+                sc.observations = obs
+                    .iter()
+                    .filter(|o| o.a as usize == c || o.b as usize == c)
+                    .count();
+            }
+            break;
+        }
+        let Some(x) = solve(&obs, n_scans, opts) else {
+            break;
+        };
+        // Apply the increment (rigid: linearised about the current positions).
+        cur.par_iter_mut().enumerate().for_each(|(c, pts)| {
+            let xc = &x[c * TERMS..(c + 1) * TERMS];
+            for (i, p) in pts.iter_mut().enumerate() {
+                let q = Vector3::from(*p);
+                let d = models[c].displacement(mode, i, &q, xc);
+                *p = [q.x - d.x, q.y - d.y, q.z - d.z];
+            }
+        });
+        for c in 0..n_scans {
+            for k in 0..TERMS {
+                total[c][k] += x[c * TERMS + k];
+            }
+        }
+    }
+    for (c, sc) in report.scans.iter_mut().enumerate() {
+        let (mut sum, mut max) = (0.0, 0.0f64);
+        for (p, q) in scans[c].points.iter().zip(&cur[c]) {
+            let d = (Vector3::from(*p) - Vector3::from(*q)).norm();
+            sum += d * d;
+            max = max.max(d);
+        }
+        sc.rms_move = (sum / scans[c].points.len().max(1) as f64).sqrt();
+        sc.max_move = max;
+        sc.parameters = total[c];
+        if mode == RegistrationMode::Rigid {
+            let w = Vector3::new(total[c][0], total[c][1], total[c][2]) / models[c].extent;
+            sc.rotation_deg = w.norm().to_degrees();
+            sc.translation = [total[c][3], total[c][4], total[c][5]];
+        }
+    }
+    (cur, report)
+}
+
+/// The overlap observations at the current positions, in a fixed order.
+fn observations(
+    cur: &[Vec<[f64; 3]>],
+    models: &[Model],
+    mode: RegistrationMode,
+    opts: &RegistrationOptions,
+) -> Vec<Observation> {
+    let indexes: Vec<Option<ScanIndex>> =
+        cur.par_iter().map(|p| ScanIndex::build(p).ok()).collect();
+    let spacing: Vec<f64> = cur
+        .par_iter()
+        .zip(&indexes)
+        .map(|(pts, idx)| {
+            let Some(idx) = idx else { return 0.0 };
+            let step = (pts.len() / 2000).max(1);
+            let (mut sum, mut n) = (0.0, 0usize);
+            for p in pts.iter().step_by(step) {
+                sum += idx.kth_distance(p, 2);
+                n += 1;
+            }
+            sum / n.max(1) as f64
+        })
+        .collect();
+    let pairs: Vec<(usize, usize)> = (0..cur.len())
+        .flat_map(|a| (0..cur.len()).filter(move |&b| b != a).map(move |b| (a, b)))
+        .collect();
+    pairs
+        .par_iter()
+        .map(|&(a, b)| {
+            let mut out = Vec::new();
+            let Some(idx) = &indexes[b] else { return out };
+            let reach = opts.coverage_spacings * spacing[b];
+            let pts = &cur[a];
+            let step = pts.len().div_ceil(opts.samples.max(1)).max(1);
+            let mut near = Vec::new();
+            for i in (0..pts.len()).step_by(step) {
+                let p = Vector3::from(pts[i]);
+                near.clear();
+                idx.nearest(&pts[i], opts.neighbours, &mut near);
+                let Some(&(j, d0)) = near.first() else {
+                    continue;
+                };
+                if d0.sqrt() > reach || near.len() < 3 {
+                    continue;
+                }
+                let q0 = Vector3::from(cur[b][j as usize]);
+                let mut acc = CovarianceAccumulator::new(q0);
+                for &(k, _) in &near {
+                    acc.add(&Vector3::from(cur[b][k as usize]));
+                }
+                let Some(est) = acc.pca_normal(&Vector3::z()) else {
+                    continue;
+                };
+                let n = est.normal;
+                let r = n.dot(&(p - acc.centroid()));
+                out.push(Observation {
+                    a: a as u32,
+                    b: b as u32,
+                    ra: models[a].row(mode, i, &p, &n),
+                    rb: models[b].row(mode, j as usize, &q0, &n),
+                    r,
+                });
+            }
+            out
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+fn median_abs(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = values.map(f64::abs).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// Robust weighted least squares for all scans' parameters with the zero-sum gauge.
+fn solve(obs: &[Observation], n_scans: usize, opts: &RegistrationOptions) -> Option<Vec<f64>> {
+    let dim = n_scans * TERMS;
+    if obs.is_empty() {
+        return None;
+    }
+    let mut x = DVector::<f64>::zeros(dim);
+    let residual = |o: &Observation, x: &DVector<f64>| {
+        let (a, b) = (o.a as usize * TERMS, o.b as usize * TERMS);
+        let mut pred = 0.0;
+        for k in 0..TERMS {
+            pred += o.ra[k] * x[a + k] - o.rb[k] * x[b + k];
+        }
+        o.r - pred
+    };
+    for _ in 0..=opts.reweightings {
+        let res: Vec<f64> = obs.iter().map(|o| residual(o, &x)).collect();
+        let scale = 1.4826 * median_abs(res.iter().copied())?;
+        let reach = opts.cutoff * scale;
+        let mut normal = DMatrix::<f64>::zeros(dim, dim);
+        let mut rhs = DVector::<f64>::zeros(dim);
+        let mut used = 0usize;
+        for (o, &e) in obs.iter().zip(&res) {
+            let w = if reach > 0.0 {
+                let u = e / reach;
+                if u.abs() >= 1.0 {
+                    continue;
+                }
+                (1.0 - u * u).powi(2)
+            } else {
+                1.0
+            };
+            used += 1;
+            let (a, b) = (o.a as usize * TERMS, o.b as usize * TERMS);
+            let mut idx = [0usize; 2 * TERMS];
+            let mut val = [0.0; 2 * TERMS];
+            for k in 0..TERMS {
+                idx[k] = a + k;
+                val[k] = o.ra[k];
+                idx[TERMS + k] = b + k;
+                val[TERMS + k] = -o.rb[k];
+            }
+            for p in 0..2 * TERMS {
+                rhs[idx[p]] += w * val[p] * o.r;
+                for q in 0..2 * TERMS {
+                    normal[(idx[p], idx[q])] += w * val[p] * val[q];
+                }
+            }
+        }
+        if used < dim {
+            return None;
+        }
+        let trace = normal.trace() / dim as f64;
+        if !(trace > 0.0 && trace.is_finite()) {
+            return None;
+        }
+        // Gauge: Σ_c x_ck = 0, as a stiff penalty; a light ridge for terms no overlap sees.
+        let gauge = 1e3 * trace;
+        let ridge = 1e-6 * trace;
+        for k in 0..TERMS {
+            for c in 0..n_scans {
+                normal[(c * TERMS + k, c * TERMS + k)] += ridge;
+                for d in 0..n_scans {
+                    normal[(c * TERMS + k, d * TERMS + k)] += gauge;
+                }
+            }
+        }
+        let next = match normal.clone().cholesky() {
+            Some(ch) => ch.solve(&rhs),
+            None => normal.lu().solve(&rhs)?,
+        };
+        if next.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        x = next;
+    }
+    Some(x.iter().copied().collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::Rng;
+
+    const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+    /// A noisy grid on the paraboloid z = 0.2 (x² + y²) over [−1, 1]², seen along z.
+    fn surface(seed: u64, sigma: f64, n: usize) -> Vec<[f64; 3]> {
+        let mut rng = Rng::new(seed);
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                let x = -1.0 + 2.0 * (i as f64 + rng.uniform() * 0.5) / n as f64;
+                let y = -1.0 + 2.0 * (j as f64 + rng.uniform() * 0.5) / n as f64;
+                v.push([x, y, 0.2 * (x * x + y * y) + sigma * rng.normal()]);
+            }
+        }
+        v
+    }
+
+    fn geometry(points: &[[f64; 3]]) -> ScanGeometry<'_> {
+        ScanGeometry {
+            points,
+            sensor: [0.0; 3],
+            rotation: IDENTITY,
+            perspective: false,
+        }
+    }
+
+    /// Scans of one surface, each with its own smooth depth bias along z, come back with the
+    /// bias removed up to the part common to all (the gauge).
+    #[test]
+    fn warp_removes_each_scans_smooth_bias() {
+        let sigma = 0.002;
+        let biases: [[f64; TERMS]; 4] = [
+            [0.02, 0.01, -0.005, 0.004, 0.0, -0.006],
+            [-0.01, -0.008, 0.006, -0.002, 0.005, 0.003],
+            [0.0, 0.004, 0.01, 0.0, -0.004, 0.002],
+            [-0.01, -0.006, -0.011, -0.002, -0.001, 0.001],
+        ];
+        let mut mean = [0.0; TERMS];
+        for b in &biases {
+            for k in 0..TERMS {
+                mean[k] += b[k] / biases.len() as f64;
+            }
+        }
+        let clean: Vec<Vec<[f64; 3]>> = (0..4).map(|s| surface(s, 0.0, 60)).collect();
+        let noisy: Vec<Vec<[f64; 3]>> = (0..4)
+            .map(|s| {
+                let mut rng = Rng::new(100 + s as u64);
+                clean[s]
+                    .iter()
+                    .map(|p| {
+                        let f: f64 = legendre(p[0], p[1])
+                            .iter()
+                            .zip(&biases[s])
+                            .map(|(a, b)| a * b)
+                            .sum();
+                        [p[0], p[1], p[2] + f + sigma * rng.normal()]
+                    })
+                    .collect()
+            })
+            .collect();
+        let geo: Vec<ScanGeometry> = noisy.iter().map(|p| geometry(p)).collect();
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::Warp,
+            &RegistrationOptions::default(),
+        );
+        // Residual error after: the common bias plus noise; before: each scan's own bias.
+        for s in 0..4 {
+            let (mut before, mut after) = (0.0, 0.0);
+            for ((c, n), o) in clean[s].iter().zip(&noisy[s]).zip(&out[s]) {
+                let common: f64 = legendre(c[0], c[1])
+                    .iter()
+                    .zip(&mean)
+                    .map(|(a, b)| a * b)
+                    .sum();
+                before += (n[2] - c[2] - common).powi(2);
+                after += (o[2] - c[2] - common).powi(2);
+            }
+            let n = clean[s].len() as f64;
+            let (before, after) = ((before / n).sqrt(), (after / n).sqrt());
+            assert!(
+                after < 0.15 * before + 1.2 * sigma,
+                "scan {s}: {before} → {after}"
+            );
+            assert!(after < 1.3 * sigma, "scan {s}: {after} vs σ {sigma}");
+        }
+        assert!(
+            rep.residual_after.unwrap() < 0.3 * rep.residual_before.unwrap(),
+            "{rep:?}"
+        );
+    }
+
+    /// A scan moved rigidly against three others is moved back (up to the common part).
+    #[test]
+    fn rigid_moves_a_displaced_scan_back() {
+        let sigma = 0.001;
+        let mut scans: Vec<Vec<[f64; 3]>> = (0..4).map(|s| surface(s, sigma, 50)).collect();
+        // Scan 0: translated by 0.02 along z and turned by 0.5° about x.
+        let (c, s) = (0.5f64.to_radians().cos(), 0.5f64.to_radians().sin());
+        for p in &mut scans[0] {
+            let (y, z) = (p[1], p[2]);
+            *p = [p[0], c * y - s * z, s * y + c * z + 0.02];
+        }
+        let clean: Vec<Vec<[f64; 3]>> = (0..4).map(|s| surface(s, 0.0, 50)).collect();
+        let geo: Vec<ScanGeometry> = scans.iter().map(|p| geometry(p)).collect();
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::Rigid,
+            &RegistrationOptions::default(),
+        );
+        // Distances to the true surface along z, after removing what all scans share.
+        let dz = |pts: &[[f64; 3]]| -> f64 {
+            let v: Vec<f64> = pts
+                .iter()
+                .map(|p| p[2] - 0.2 * (p[0] * p[0] + p[1] * p[1]))
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        let before = dz(&scans[0]) - dz(&scans[1]);
+        let after = dz(&out[0]) - dz(&out[1]);
+        assert!(before > 0.015, "{before}");
+        assert!(
+            after.abs() < 0.1 * before,
+            "offset {before} → {after}; {rep:?}"
+        );
+        let _ = clean;
+        assert!(rep.scans[0].rms_move > 0.01, "{rep:?}");
+    }
+
+    #[test]
+    fn off_and_one_scan_change_nothing() {
+        let a = surface(1, 0.01, 20);
+        let geo = [geometry(&a)];
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::Warp,
+            &RegistrationOptions::default(),
+        );
+        assert_eq!(out[0], a);
+        assert_eq!(rep.residual_before, None);
+        let b = surface(2, 0.01, 20);
+        let geo = [geometry(&a), geometry(&b)];
+        let (out, _) = register(&geo, RegistrationMode::Off, &RegistrationOptions::default());
+        assert_eq!(out, vec![a.clone(), b.clone()]);
+    }
+
+    #[test]
+    fn same_result_for_any_thread_count() {
+        let scans: Vec<Vec<[f64; 3]>> = (0..3).map(|s| surface(s, 0.003, 30)).collect();
+        let geo: Vec<ScanGeometry> = scans.iter().map(|p| geometry(p)).collect();
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| {
+                    register(
+                        &geo,
+                        RegistrationMode::Warp,
+                        &RegistrationOptions::default(),
+                    )
+                    .0
+                })
+        };
+        assert_eq!(run(1), run(2));
+    }
+}
