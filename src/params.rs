@@ -225,6 +225,8 @@ pub enum RegistrationMode {
     /// A smooth depth-bias field per scan (Legendre polynomials of degree ≤ 2 in the
     /// scan's image coordinates, along its viewing direction), estimated the same way.
     Warp,
+    /// Both at once.
+    RigidWarp,
 }
 
 /// What to do with points whose coordinates are NaN or infinite.

@@ -39,8 +39,12 @@ use crate::neighborhood::ScanIndex;
 use crate::normals::CovarianceAccumulator;
 use crate::params::RegistrationMode;
 
-/// Parameters per scan.
-pub const TERMS: usize = 6;
+/// Parameters per scan: six rigid (rotation vector times the scan's extent, translation),
+/// then six warp (the Legendre coefficients); a mode leaves the others at zero.
+pub const TERMS: usize = 12;
+
+/// Legendre terms of the warp field.
+pub const WARP_TERMS: usize = 6;
 
 /// One scan as the registration sees it.
 #[derive(Debug, Clone, Copy)]
@@ -71,6 +75,10 @@ pub struct RegistrationOptions {
     pub reweightings: usize,
     /// Tukey cutoff in robust standard deviations (1.4826 · MAD). Default 4.685.
     pub cutoff: f64,
+    /// The correction is applied only when it lowers the median overlap distance to at most
+    /// this fraction of what it was; otherwise the scans stay as given (a model that does
+    /// not explain the disagreement only moves them). Default 0.8.
+    pub accept_ratio: f64,
 }
 
 impl Default for RegistrationOptions {
@@ -82,6 +90,7 @@ impl Default for RegistrationOptions {
             rounds: 3,
             reweightings: 3,
             cutoff: 4.685,
+            accept_ratio: 0.8,
         }
     }
 }
@@ -97,9 +106,9 @@ pub struct ScanCorrection {
     pub rotation_deg: f64,
     /// `rigid`: translation of its centroid, world units (zero with `warp`).
     pub translation: [f64; 3],
-    /// The six parameters accumulated over the rounds (`warp`: the Legendre coefficients,
-    /// world units, in the order 1, u, v, P₂(u), uv, P₂(v); `rigid`: rotation vector times
-    /// the scan's extent, then translation).
+    /// The parameters accumulated over the rounds: rotation vector times the scan's extent
+    /// and translation (`rigid`), then the Legendre coefficients in the order 1, u, v, P₂(u),
+    /// uv, P₂(v) (`warp`), world units; zero where the mode has none.
     pub parameters: [f64; TERMS],
     /// Overlap observations of this scan (as a or b) in the last round.
     pub observations: usize,
@@ -114,6 +123,10 @@ pub struct RegistrationReport {
     pub residual_before: Option<f64>,
     /// The same after the correction (new correspondences), world units.
     pub residual_after: Option<f64>,
+    /// Whether the correction was applied (it lowered the residual to at most
+    /// [`RegistrationOptions::accept_ratio`] of before); the moves below are what it would
+    /// have done.
+    pub applied: bool,
     /// Per scan.
     pub scans: Vec<ScanCorrection>,
     /// The options used.
@@ -145,7 +158,7 @@ impl Model {
             .map(|p| (Vector3::from(*p) - centre).norm())
             .fold(0.0, f64::max)
             .max(f64::MIN_POSITIVE);
-        if mode != RegistrationMode::Warp {
+        if !warp(mode) {
             return Model {
                 uv: Vec::new(),
                 dirs: Vec::new(),
@@ -203,20 +216,21 @@ impl Model {
         p: &Vector3<f64>,
         n: &Vector3<f64>,
     ) -> [f64; TERMS] {
-        match mode {
-            RegistrationMode::Warp => {
-                let [u, v] = self.uv[i];
-                let c = n.dot(&self.dirs[i]);
-                let l = legendre(u, v);
-                l.map(|x| c * x)
-            }
-            _ => {
-                // Displacement ω × (p − centre) + t with ω = x[0..3] / extent.
-                let d = p - self.centre;
-                let m = d.cross(n) / self.extent; // n · (ω × d) = ω · (d × n)
-                [m.x, m.y, m.z, n.x, n.y, n.z]
+        let mut row = [0.0; TERMS];
+        if rigid(mode) {
+            // Displacement ω × (p − centre) + t with ω = x[0..3] / extent.
+            let d = p - self.centre;
+            let m = d.cross(n) / self.extent; // n · (ω × d) = ω · (d × n)
+            row[..6].copy_from_slice(&[m.x, m.y, m.z, n.x, n.y, n.z]);
+        }
+        if warp(mode) {
+            let [u, v] = self.uv[i];
+            let c = n.dot(&self.dirs[i]);
+            for (r, l) in row[6..].iter_mut().zip(legendre(u, v)) {
+                *r = c * l;
             }
         }
+        row
     }
 
     /// The displacement `J_i x` of point i (at position p) for parameters x.
@@ -227,23 +241,30 @@ impl Model {
         p: &Vector3<f64>,
         x: &[f64],
     ) -> Vector3<f64> {
-        match mode {
-            RegistrationMode::Warp => {
-                let [u, v] = self.uv[i];
-                let l = legendre(u, v);
-                let f: f64 = l.iter().zip(x).map(|(a, b)| a * b).sum();
-                self.dirs[i] * f
-            }
-            _ => {
-                let w = Vector3::new(x[0], x[1], x[2]) / self.extent;
-                w.cross(&(p - self.centre)) + Vector3::new(x[3], x[4], x[5])
-            }
+        let mut d = Vector3::zeros();
+        if rigid(mode) {
+            let w = Vector3::new(x[0], x[1], x[2]) / self.extent;
+            d += w.cross(&(p - self.centre)) + Vector3::new(x[3], x[4], x[5]);
         }
+        if warp(mode) {
+            let [u, v] = self.uv[i];
+            let f: f64 = legendre(u, v).iter().zip(&x[6..]).map(|(a, b)| a * b).sum();
+            d += self.dirs[i] * f;
+        }
+        d
     }
 }
 
+fn rigid(mode: RegistrationMode) -> bool {
+    matches!(mode, RegistrationMode::Rigid | RegistrationMode::RigidWarp)
+}
+
+fn warp(mode: RegistrationMode) -> bool {
+    matches!(mode, RegistrationMode::Warp | RegistrationMode::RigidWarp)
+}
+
 /// The Legendre polynomials of total degree ≤ 2: 1, u, v, P₂(u), u v, P₂(v).
-pub fn legendre(u: f64, v: f64) -> [f64; TERMS] {
+pub fn legendre(u: f64, v: f64) -> [f64; WARP_TERMS] {
     [
         1.0,
         u,
@@ -277,6 +298,7 @@ pub fn register(
         mode,
         residual_before: None,
         residual_after: None,
+        applied: false,
         scans: vec![
             ScanCorrection {
                 rms_move: 0.0,
@@ -339,11 +361,18 @@ pub fn register(
         sc.rms_move = (sum / scans[c].points.len().max(1) as f64).sqrt();
         sc.max_move = max;
         sc.parameters = total[c];
-        if mode == RegistrationMode::Rigid {
+        if rigid(mode) {
             let w = Vector3::new(total[c][0], total[c][1], total[c][2]) / models[c].extent;
             sc.rotation_deg = w.norm().to_degrees();
             sc.translation = [total[c][3], total[c][4], total[c][5]];
         }
+    }
+    report.applied = match (report.residual_before, report.residual_after) {
+        (Some(b), Some(a)) => a <= opts.accept_ratio * b,
+        _ => false,
+    };
+    if !report.applied {
+        cur = scans.iter().map(|s| s.points.to_vec()).collect();
     }
     (cur, report)
 }
@@ -547,15 +576,15 @@ mod tests {
     #[test]
     fn warp_removes_each_scans_smooth_bias() {
         let sigma = 0.002;
-        let biases: [[f64; TERMS]; 4] = [
+        let biases: [[f64; WARP_TERMS]; 4] = [
             [0.02, 0.01, -0.005, 0.004, 0.0, -0.006],
             [-0.01, -0.008, 0.006, -0.002, 0.005, 0.003],
             [0.0, 0.004, 0.01, 0.0, -0.004, 0.002],
             [-0.01, -0.006, -0.011, -0.002, -0.001, 0.001],
         ];
-        let mut mean = [0.0; TERMS];
+        let mut mean = [0.0; WARP_TERMS];
         for b in &biases {
-            for k in 0..TERMS {
+            for k in 0..WARP_TERMS {
                 mean[k] += b[k] / biases.len() as f64;
             }
         }
@@ -606,6 +635,23 @@ mod tests {
             rep.residual_after.unwrap() < 0.3 * rep.residual_before.unwrap(),
             "{rep:?}"
         );
+        assert!(rep.applied);
+    }
+
+    /// Scans that disagree only by their noise are left as they are: the fit of the noise
+    /// does not lower the overlap distance enough to be applied.
+    #[test]
+    fn noise_alone_is_not_corrected() {
+        let scans: Vec<Vec<[f64; 3]>> = (0..4).map(|s| surface(s, 0.002, 40)).collect();
+        let geo: Vec<ScanGeometry> = scans.iter().map(|p| geometry(p)).collect();
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::Warp,
+            &RegistrationOptions::default(),
+        );
+        assert!(!rep.applied, "{rep:?}");
+        assert_eq!(out, scans);
+        assert!(rep.residual_after.unwrap() > 0.8 * rep.residual_before.unwrap());
     }
 
     /// A scan moved rigidly against three others is moved back (up to the common part).
@@ -642,7 +688,7 @@ mod tests {
             "offset {before} → {after}; {rep:?}"
         );
         let _ = clean;
-        assert!(rep.scans[0].rms_move > 0.01, "{rep:?}");
+        assert!(rep.scans[0].rms_move > 0.01 && rep.applied, "{rep:?}");
     }
 
     #[test]

@@ -1963,6 +1963,7 @@ fn read_registration(cx: &mut Checker, node: &Node, path: &str) -> Option<Regist
             ("off", RegistrationMode::Off),
             ("rigid", RegistrationMode::Rigid),
             ("warp", RegistrationMode::Warp),
+            ("rigid_warp", RegistrationMode::RigidWarp),
         ],
     )
 }
