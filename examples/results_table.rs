@@ -15,6 +15,7 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context, Result};
@@ -22,17 +23,18 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use beltrami::eval::{evaluate, EvalOptions, EvalReport, GroundTruth};
+use beltrami::flow::registration::RegistrationReport;
 use beltrami::io::conf::read_conf;
-use beltrami::io::ply::{read_ply, ReadOptions};
+use beltrami::io::ply::{read_ply, write_ply, Encoding, PlyCloud, ReadOptions, ScalarType};
 use beltrami::mesh::{Mesh, MeshIndex};
 use beltrami::neighborhood::ScanIndex;
 use beltrami::normals::CovarianceAccumulator;
 use beltrami::params::{
-    ConsensusHeights, Interpolation, MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params,
-    UpdateMode,
+    ConsensusHeights, FusionMode, Interpolation, MoveDirection, NoiseSigma, NormalMethod,
+    OwnHeight, Params, RegistrationMode, UpdateMode,
 };
-use beltrami::pipeline::{denoise, ScanInput, Silent};
-use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views};
+use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent};
+use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views, MAX_RAYS_PER_SIDE};
 
 /// Elevation of the `ringN` sensors above the object's equator, degrees.
 const RING_ELEVATION_DEG: f64 = 20.0;
@@ -53,6 +55,20 @@ const INTRO_END: &str = "<!-- /intro -->";
 /// that made it) that a rerun keeps at the end.
 const APPENDIX_BEGIN: &str = "<!-- appendix: hand-written, kept when the file is regenerated -->";
 const APPENDIX_END: &str = "<!-- /appendix -->";
+/// Where `--peers` looks by default, relative to the repository root.
+const DEFAULT_PEER_DIR: &str = "scripts/peers/build";
+/// The warp section: depth noise σ, % of the bounding radius.
+const WARP_NOISE_PCT: f64 = 0.2;
+/// The warp section: views of the turntable.
+const WARP_VIEWS: usize = 12;
+/// The warp section: default points per view (the rays per side are chosen to give it).
+const WARP_POINTS_PER_VIEW: usize = 8_000;
+/// The warp section: rays per side of the probe set that measures a shape's hit fraction.
+const PROBE_RAYS: usize = 64;
+/// The warp section's mis-registration row: largest rotation, degrees.
+const WARP_MISREG_DEG: f64 = 0.5;
+/// The warp section's mis-registration row: largest translation, in σ.
+const WARP_MISREG_SIGMAS: f64 = 4.0;
 
 const USAGE: &str = "\
 results_table: denoise synthetic scan sets (and the real bunny) with every method, measure
@@ -64,22 +80,56 @@ against the ground truth, print a markdown table.
                     -15°, interleaved) (default ring5,turntable12)
   --misreg LIST     none,small (small: written poses off by up to 0.05° and 0.05 % of the
                     radius) (default none,small)
-  --methods LIST    noisy,alone,merged,own,consensus,pca (default all; noisy is always shown)
+  --methods LIST    noisy,alone,merged,own,consensus,pca,warp,rigid (default the first six;
+                    noisy is always shown; warp/rigid: consensus + registration warp/rigid)
   --rays N          rays per side per sensor (default 120; 90 with --quick)
   --sigma MODE      true (noise_sigma = the true σ, default) or auto
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
                     neighbors.{k_min,k_max,radius_sigmas}, grid.{size,window,interpolation},
-                    normals.{method,inliers_only,subsets,threshold,seed}
+                    normals.{method,inliers_only,subsets,threshold,seed},
+                    fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
                     the first noise level, 1 %; the full product took 46 min here)
   --quick           1 % noise, ring5, no mis-registration, fewer rays
   --real-bunny      add the ten real bunny scans against bun_zipper.ply (noise_sigma auto)
+  --peers DIR       run the peer smoothers DIR/peer_{jet,bilateral,mls} (docs/peers.md) on
+                    every row's merged noisy cloud (default: scripts/peers/build, if they
+                    are there)
+  --no-peers        no peer columns
+  --threads N       threads of every method, peers included (default: all cores)
+  --warp-rows       add the sections \"Calibration warp\" and \"Mis-registration larger than
+                    σ\": 12-view turntable, σ 0.2 %, about 8,000 points per view, methods
+                    noisy,merged,consensus,warp,rigid and the peers
+  --only-warp       only those two sections (no main table, no real bunny)
+  --warp-shapes L   shapes of those sections (default bunny,cad)
+  --warp-cases L    their rows: warp RMS in σ, and `misreg` (0.5°, 4σ) (default 2,4,8,misreg)
+  --warp-points N   points per view there (default 8000)
   --seed N          seed of the scan simulation and the evaluation samples (default 0)
   --out FILE        write the markdown there (default: stdout); keeps its intro
   -h, --help        this text
 ";
+
+/// An established point-set smoother outside the library (`scripts/peers/`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Peer {
+    Jet,
+    Bilateral,
+    Mls,
+}
+
+impl Peer {
+    const ALL: [Peer; 3] = [Peer::Jet, Peer::Bilateral, Peer::Mls];
+
+    fn name(self) -> &'static str {
+        match self {
+            Peer::Jet => "jet",
+            Peer::Bilateral => "bilateral",
+            Peer::Mls => "mls",
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Method {
@@ -89,16 +139,43 @@ enum Method {
     Own,
     Consensus,
     Pca,
+    /// Consensus with `registration: warp`.
+    Warp,
+    /// Consensus with `registration: rigid`.
+    Rigid,
+    Peer(Peer),
 }
 
 impl Method {
-    const ALL: [Method; 6] = [
+    /// The methods `--methods` can name, in table order.
+    const ALL: [Method; 8] = [
         Method::Noisy,
         Method::Alone,
         Method::Merged,
         Method::Own,
         Method::Consensus,
         Method::Pca,
+        Method::Warp,
+        Method::Rigid,
+    ];
+
+    /// The main table's methods without `--methods`.
+    const DEFAULT: [Method; 6] = [
+        Method::Noisy,
+        Method::Alone,
+        Method::Merged,
+        Method::Own,
+        Method::Consensus,
+        Method::Pca,
+    ];
+
+    /// The warp sections' methods (the peers come on top).
+    const WARP: [Method; 5] = [
+        Method::Noisy,
+        Method::Merged,
+        Method::Consensus,
+        Method::Warp,
+        Method::Rigid,
     ];
 
     fn name(self) -> &'static str {
@@ -109,7 +186,15 @@ impl Method {
             Method::Own => "own",
             Method::Consensus => "consensus",
             Method::Pca => "pca",
+            Method::Warp => "warp",
+            Method::Rigid => "rigid",
+            Method::Peer(p) => p.name(),
         }
+    }
+
+    /// Whether it is the Beltrami flow (any configuration).
+    fn is_beltrami(self) -> bool {
+        !matches!(self, Method::Noisy | Method::Pca | Method::Peer(_))
     }
 }
 
@@ -176,6 +261,45 @@ enum SigmaMode {
     Auto,
 }
 
+/// Where the peer smoothers come from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum PeerChoice {
+    /// [`DEFAULT_PEER_DIR`] if the programs are there, else none.
+    Default,
+    /// `--peers DIR`.
+    Dir(PathBuf),
+    /// `--no-peers`.
+    Off,
+}
+
+/// One row of the warp sections.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum WarpCase {
+    /// Calibration warp of this RMS, in σ.
+    Warp(f64),
+    /// Mis-registration of [`WARP_MISREG_DEG`] and [`WARP_MISREG_SIGMAS`], no warp.
+    Misreg,
+}
+
+impl WarpCase {
+    fn parse(s: &str) -> Result<WarpCase> {
+        if s == "misreg" {
+            return Ok(WarpCase::Misreg);
+        }
+        match s.trim_end_matches('σ').parse::<f64>() {
+            Ok(x) if x.is_finite() && x >= 0.0 => Ok(WarpCase::Warp(x)),
+            _ => bail!("--warp-cases: '{s}' is not a warp RMS in σ (like 4) or misreg"),
+        }
+    }
+
+    fn label(self) -> String {
+        match self {
+            WarpCase::Warp(k) => format!("warp {k}σ"),
+            WarpCase::Misreg => format!("misreg {WARP_MISREG_DEG}°, {WARP_MISREG_SIGMAS}σ"),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct Options {
     shapes: Vec<String>,
@@ -189,12 +313,38 @@ struct Options {
     quick: bool,
     all_rows: bool,
     real_bunny: bool,
+    peers: PeerChoice,
+    threads: Option<usize>,
+    warp_rows: bool,
+    only_warp: bool,
+    warp_shapes: Vec<String>,
+    warp_cases: Vec<WarpCase>,
+    warp_points: usize,
     seed: u64,
     out: Option<PathBuf>,
 }
 
 fn list(v: &str) -> impl Iterator<Item = &str> {
     v.split(',').map(str::trim).filter(|s| !s.is_empty())
+}
+
+/// A `--shapes`-style list, checked.
+fn parse_shapes(flag: &str, v: &str) -> Result<Vec<String>> {
+    let shapes: Vec<String> = list(v).map(String::from).collect();
+    for s in &shapes {
+        if s != "bunny" && Mesh::builtin(s).is_none() {
+            bail!("{flag}: unknown shape '{s}' (sphere, torus, cube, cad, bunny)");
+        }
+    }
+    Ok(shapes)
+}
+
+/// A positive count.
+fn parse_count(flag: &str, v: &str) -> Result<usize> {
+    match v.parse::<usize>() {
+        Ok(n) if n > 0 => Ok(n),
+        _ => bail!("{flag}: '{v}' is not a positive number"),
+    }
 }
 
 fn parse_args(args: &[String]) -> Result<Options> {
@@ -205,13 +355,25 @@ fn parse_args(args: &[String]) -> Result<Options> {
         noise_pct: vec![0.5, 1.0, 2.0],
         views: vec![ViewKind::Ring(5), ViewKind::Turntable(12)],
         misreg: vec![Misreg::None, Misreg::Small],
-        methods: Method::ALL.to_vec(),
+        methods: Method::DEFAULT.to_vec(),
         rays: DEFAULT_RAYS,
         sigma: SigmaMode::True,
         sets: Vec::new(),
         quick: false,
         all_rows: false,
         real_bunny: false,
+        peers: PeerChoice::Default,
+        threads: None,
+        warp_rows: false,
+        only_warp: false,
+        warp_shapes: vec!["bunny".into(), "cad".into()],
+        warp_cases: vec![
+            WarpCase::Warp(2.0),
+            WarpCase::Warp(4.0),
+            WarpCase::Warp(8.0),
+            WarpCase::Misreg,
+        ],
+        warp_points: WARP_POINTS_PER_VIEW,
         seed: 0,
         out: None,
     };
@@ -236,15 +398,19 @@ fn parse_args(args: &[String]) -> Result<Options> {
                 print!("{USAGE}");
                 std::process::exit(0);
             }
-            "--shapes" => {
-                let v = value()?;
-                o.shapes = list(&v).map(String::from).collect();
-                for s in &o.shapes {
-                    if s != "bunny" && Mesh::builtin(s).is_none() {
-                        bail!("--shapes: unknown shape '{s}' (sphere, torus, cube, cad, bunny)");
-                    }
-                }
+            "--shapes" => o.shapes = parse_shapes(name, &value()?)?,
+            "--warp-shapes" => o.warp_shapes = parse_shapes(name, &value()?)?,
+            "--warp-cases" => {
+                o.warp_cases = list(&value()?)
+                    .map(WarpCase::parse)
+                    .collect::<Result<_>>()?
             }
+            "--warp-points" => o.warp_points = parse_count(name, &value()?)?,
+            "--warp-rows" => o.warp_rows = true,
+            "--only-warp" => o.only_warp = true,
+            "--peers" => o.peers = PeerChoice::Dir(PathBuf::from(value()?)),
+            "--no-peers" => o.peers = PeerChoice::Off,
+            "--threads" => o.threads = Some(parse_count(name, &value()?)?),
             "--noise" => {
                 let v = value()?;
                 let parsed: Result<Vec<f64>> = list(&v)
@@ -284,7 +450,7 @@ fn parse_args(args: &[String]) -> Result<Options> {
                         .with_context(|| {
                             format!(
                                 "--methods: unknown method '{s}' \
-                                 (noisy, alone, merged, own, consensus, pca)"
+                                 (noisy, alone, merged, own, consensus, pca, warp, rigid)"
                             )
                         })?;
                     if !chosen.contains(&m) {
@@ -349,6 +515,7 @@ fn parse_args(args: &[String]) -> Result<Options> {
     if let Some(r) = rays {
         o.rays = r;
     }
+    o.warp_rows |= o.only_warp;
     // Headline (1 %) rows first, then the others in the order given.
     o.noise_pct.sort_by_key(|&x| (x - 1.0).abs() > 1e-12);
     Ok(o)
@@ -365,6 +532,15 @@ fn parse_bool(key: &str, v: &str) -> Result<bool> {
         "false" | "no" | "0" => Ok(false),
         _ => bail!("--set {key}: '{v}' is not true or false"),
     }
+}
+
+fn parse_registration(key: &str, v: &str) -> Result<RegistrationMode> {
+    Ok(match v {
+        "off" => RegistrationMode::Off,
+        "rigid" => RegistrationMode::Rigid,
+        "warp" => RegistrationMode::Warp,
+        _ => bail!("--set {key}: '{v}' is not off, rigid or warp"),
+    })
 }
 
 /// `Params::default()` with the `--set` overrides applied, validated.
@@ -430,6 +606,15 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             "normals.subsets" => p.normals.subsets = parse_num(k, v)?,
             "normals.threshold" => p.normals.threshold = parse_num(k, v)?,
             "normals.seed" => p.normals.seed = parse_num(k, v)?,
+            "fusion.mode" => {
+                p.fusion.mode = match v.as_str() {
+                    "robust" => FusionMode::Robust,
+                    "guarded" => FusionMode::Guarded,
+                    _ => bail!("--set {k}: '{v}' is not robust or guarded"),
+                }
+            }
+            "fusion.cutoff" => p.fusion.cutoff = parse_num(k, v)?,
+            "registration" => p.registration = parse_registration(k, v)?,
             _ => bail!("--set: unknown key '{k}' (see --help for the keys)"),
         }
     }
@@ -460,6 +645,10 @@ struct WorldScan {
 struct Cell {
     method: Method,
     result: std::result::Result<(EvalReport, f64), String>,
+    /// The library's report (the n-channel Beltrami methods).
+    report: Option<DenoiseReport>,
+    /// What a peer said on stderr besides its counts and times.
+    notes: Vec<String>,
 }
 
 /// One row of the table: one scan set, every method.
@@ -468,11 +657,19 @@ struct Row {
     noise: String,
     views: String,
     misreg: String,
+    /// The warp sections' case; `None` in the main table.
+    case: Option<WarpCase>,
+    /// Achieved calibration-warp RMS, the mean over the scans, world units (0 without).
+    warp_rms: f64,
+    /// Rays per side per sensor (0 for the real bunny).
+    rays: usize,
     points: usize,
     sigma: f64,
     views_per_point: f64,
     edge_distance: f64,
     cells: Vec<Cell>,
+    /// Wall-clock seconds of the whole row: simulation, methods and evaluation.
+    seconds: f64,
 }
 
 impl Row {
@@ -499,14 +696,174 @@ impl Row {
         }
         Some(e.pred_to_gt.rms / n.pred_to_gt.rms)
     }
+
+    /// The consensus run's measured disagreement between the scans, in the row's σ.
+    fn disagreement(&self) -> Option<f64> {
+        let c = self.cells.iter().find(|c| c.method == Method::Consensus)?;
+        Some(c.report.as_ref()?.disagreement / self.sigma)
+    }
+
+    /// The method with the lowest RMS among those `pick` accepts, and that RMS.
+    fn best(&self, pick: impl Fn(Method) -> bool) -> Option<(Method, f64)> {
+        self.cells
+            .iter()
+            .filter(|c| pick(c.method))
+            .filter_map(|c| Some((c.method, self.cell(c.method)?.0.pred_to_gt.rms)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
 }
 
+/// Labels of a synthetic row.
+struct RowLabels {
+    noise: String,
+    views: String,
+    misreg: String,
+    case: Option<WarpCase>,
+}
+
+/// What every method of a run shares: the parameters and the peer programs.
+struct Runner {
+    base: Params,
+    peers: Option<Peers>,
+}
+
+/// A method's points in scan order, its seconds, and what it reported.
+struct Output {
+    points: Vec<[f64; 3]>,
+    seconds: f64,
+    report: Option<DenoiseReport>,
+    notes: Vec<String>,
+}
+
+/// The peer smoothers of one folder, run as programs on temporary PLY files.
+struct Peers {
+    dir: PathBuf,
+    available: Vec<Peer>,
+    threads: usize,
+    tmp: PathBuf,
+}
+
+impl Peers {
+    /// The programs `choice` names; a message on stderr for each one missing.
+    fn find(choice: &PeerChoice, root: &Path, threads: usize) -> Result<Option<Peers>> {
+        let dir = match choice {
+            PeerChoice::Off => return Ok(None),
+            PeerChoice::Default => root.join(DEFAULT_PEER_DIR),
+            PeerChoice::Dir(d) => d.clone(),
+        };
+        let (available, missing): (Vec<Peer>, Vec<Peer>) = Peer::ALL
+            .into_iter()
+            .partition(|&p| Self::program(&dir, p).is_file());
+        if !missing.is_empty() {
+            let names: Vec<String> = missing
+                .iter()
+                .map(|p| format!("peer_{}", p.name()))
+                .collect();
+            eprintln!(
+                "results_table: peers: {} not found in {}; their columns are left out \
+                 (build them with scripts/peers/install.sh && scripts/peers/build.sh, \
+                 or pass --no-peers)",
+                names.join(", "),
+                dir.display()
+            );
+        }
+        if available.is_empty() {
+            return Ok(None);
+        }
+        let tmp = std::env::temp_dir().join(format!("results_table.{}", std::process::id()));
+        std::fs::create_dir_all(&tmp)
+            .with_context(|| format!("cannot create {}", tmp.display()))?;
+        Ok(Some(Peers {
+            dir,
+            available,
+            threads,
+            tmp,
+        }))
+    }
+
+    fn program(dir: &Path, peer: Peer) -> PathBuf {
+        dir.join(format!("peer_{}", peer.name()))
+    }
+
+    /// `peer` on `points`: its output (same count and order) and its own `seconds:` line.
+    fn run(&self, peer: Peer, points: &[[f64; 3]]) -> Result<Output> {
+        let input = self.tmp.join(format!("{}_in.ply", peer.name()));
+        let output = self.tmp.join(format!("{}_out.ply", peer.name()));
+        let cloud = PlyCloud::new(points.to_vec(), ScalarType::F64);
+        write_ply(&input, &cloud, Encoding::BinaryLittleEndian)?;
+        let program = Self::program(&self.dir, peer);
+        let run = Command::new(&program)
+            .arg(&input)
+            .arg(&output)
+            .args(["--threads", &self.threads.to_string()])
+            .output()
+            .with_context(|| format!("cannot start {}", program.display()))?;
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        if !run.status.success() {
+            let why = stderr.lines().rev().find(|l| !l.trim().is_empty());
+            bail!(
+                "{} {}: {}",
+                program.display(),
+                run.status,
+                why.unwrap_or("no message")
+            );
+        }
+        let seconds = stderr
+            .lines()
+            .find_map(|l| l.strip_prefix("seconds:"))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+            .with_context(|| format!("{}: no `seconds:` line on stderr", program.display()))?;
+        let result = read_ply(&output, &ReadOptions::default())?;
+        if result.len() != points.len() {
+            bail!(
+                "{} wrote {} points for {}",
+                program.display(),
+                result.len(),
+                points.len()
+            );
+        }
+        let notes = stderr
+            .lines()
+            .filter(|l| l.starts_with("peer_") && !l.contains(" threads"))
+            .map(String::from)
+            .collect();
+        for f in [&input, &output] {
+            let _ = std::fs::remove_file(f);
+        }
+        Ok(Output {
+            points: result.positions,
+            seconds,
+            report: None,
+            notes,
+        })
+    }
+}
+
+impl Drop for Peers {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.tmp);
+    }
+}
+
+/// `methods` followed by the peer programs found.
+fn with_peers(methods: &[Method], peers: Option<&Peers>) -> Vec<Method> {
+    let peers = peers.iter().flat_map(|p| p.available.iter());
+    methods
+        .iter()
+        .copied()
+        .chain(peers.map(|&p| Method::Peer(p)))
+        .collect()
+}
+
+/// The parameters of a Beltrami method: `base` (`Params::default()` and the `--set`
+/// overrides) with σ, and the update or registration that the method stands for.
 fn params_for(base: &Params, sigma: NoiseSigma, method: Method) -> Params {
     let mut p = *base;
     p.noise_sigma = sigma;
     match method {
         Method::Own => p.flow.update = UpdateMode::Own,
-        Method::Consensus => p.flow.update = UpdateMode::Consensus,
+        Method::Warp => p.registration = RegistrationMode::Warp,
+        Method::Rigid => p.registration = RegistrationMode::Rigid,
         _ => {}
     }
     p
@@ -555,17 +912,27 @@ fn pca_projection(points: &[[f64; 3]], k: usize) -> Result<Vec<[f64; 3]>> {
         .collect())
 }
 
-/// Runs one method on the world-frame scans; the points in scan order and the seconds.
+/// All scans' points in one cloud, scan after scan.
+fn merged_points(scans: &[WorldScan]) -> Vec<[f64; 3]> {
+    scans.iter().flat_map(|s| s.points.clone()).collect()
+}
+
+/// Runs one method on the world-frame scans.
 fn run_method(
     method: Method,
     scans: &[WorldScan],
-    base: &Params,
+    runner: &Runner,
     sigma: NoiseSigma,
-) -> Result<(Vec<[f64; 3]>, f64)> {
-    let params = params_for(base, sigma, method);
+) -> Result<Output> {
+    if let Method::Peer(peer) = method {
+        let peers = runner.peers.as_ref().context("no peer programs")?;
+        return peers.run(peer, &merged_points(scans));
+    }
+    let params = params_for(&runner.base, sigma, method);
     let clock = Instant::now();
+    let mut report = None;
     let points: Vec<[f64; 3]> = match method {
-        Method::Noisy => scans.iter().flat_map(|s| s.points.clone()).collect(),
+        Method::Noisy => merged_points(scans),
         Method::Alone => {
             let mut all = Vec::new();
             for s in scans {
@@ -579,7 +946,7 @@ fn run_method(
         Method::Merged => {
             let merged = WorldScan {
                 name: "merged".into(),
-                points: scans.iter().flat_map(|s| s.points.clone()).collect(),
+                points: merged_points(scans),
                 // Only the normals' sign depends on it, not the positions.
                 sensor: scans[0].sensor,
                 rotation: scans[0].rotation,
@@ -592,42 +959,166 @@ fn run_method(
             )?;
             out.positions.into_iter().flatten().collect()
         }
-        Method::Own | Method::Consensus => {
+        Method::Own | Method::Consensus | Method::Warp | Method::Rigid => {
             let targets: Vec<usize> = (0..scans.len()).collect();
             let out = denoise(&inputs(scans), &targets, &params, &Silent)?;
+            report = Some(out.report);
             out.positions.into_iter().flatten().collect()
         }
-        Method::Pca => {
-            let all: Vec<[f64; 3]> = scans.iter().flat_map(|s| s.points.clone()).collect();
-            pca_projection(&all, base.neighbors.k_min)?
-        }
+        Method::Pca => pca_projection(&merged_points(scans), runner.base.neighbors.k_min)?,
+        Method::Peer(_) => unreachable!("handled above"),
     };
-    Ok((points, clock.elapsed().as_secs_f64()))
+    Ok(Output {
+        points,
+        seconds: clock.elapsed().as_secs_f64(),
+        report,
+        notes: Vec::new(),
+    })
 }
 
-/// Every method of `opts` on `scans`, evaluated against `truth`.
+/// Every method of `methods` on `scans`, evaluated against `truth`.
 fn run_methods(
     scans: &[WorldScan],
     truth: &MeshIndex,
     eval: &EvalOptions,
-    base: &Params,
+    runner: &Runner,
     sigma: NoiseSigma,
     methods: &[Method],
 ) -> Vec<Cell> {
     methods
         .iter()
-        .map(|&method| {
-            let result = run_method(method, scans, base, sigma)
-                .map(|(points, secs)| {
-                    (
-                        evaluate(&points, None, &GroundTruth::Mesh(truth), eval),
-                        secs,
-                    )
-                })
-                .map_err(|e| format!("{e:#}"));
-            Cell { method, result }
+        .map(|&method| match run_method(method, scans, runner, sigma) {
+            Ok(out) => Cell {
+                method,
+                result: Ok((
+                    evaluate(&out.points, None, &GroundTruth::Mesh(truth), eval),
+                    out.seconds,
+                )),
+                report: out.report,
+                notes: out.notes,
+            },
+            Err(e) => Cell {
+                method,
+                result: Err(format!("{e:#}")),
+                report: None,
+                notes: Vec::new(),
+            },
         })
         .collect()
+}
+
+/// Simulates `spec` on `mesh`, runs `methods` on the set and measures them.
+fn synthetic_row(
+    mesh: &Mesh,
+    truth: &MeshIndex,
+    spec: &SynthSpec,
+    labels: RowLabels,
+    runner: &Runner,
+    opts: &Options,
+    methods: &[Method],
+) -> Result<Row> {
+    let clock = Instant::now();
+    let set = generate(mesh.clone(), spec)
+        .with_context(|| format!("cannot simulate {}", spec.mesh_name))?;
+    let scans = world_scans(&set);
+    let spacing = set.scans.iter().map(|s| s.sample_spacing).sum::<f64>() / set.scans.len() as f64;
+    let eval = EvalOptions {
+        edge_distance: Some(EDGE_SPACINGS * spacing),
+        seed: opts.seed,
+        ..EvalOptions::default()
+    };
+    let sigma = match opts.sigma {
+        SigmaMode::True => NoiseSigma::Given(set.sigma_abs),
+        SigmaMode::Auto => NoiseSigma::Auto,
+    };
+    let cells = run_methods(&scans, truth, &eval, runner, sigma, methods);
+    Ok(Row {
+        shape: spec.mesh_name.clone(),
+        noise: labels.noise,
+        views: labels.views,
+        misreg: labels.misreg,
+        case: labels.case,
+        warp_rms: set.scans.iter().map(|s| s.warp_rms).sum::<f64>() / set.scans.len() as f64,
+        rays: spec.rays.0,
+        points: set.total_points(),
+        sigma: set.sigma_abs,
+        views_per_point: set.mean_views_per_point,
+        edge_distance: EDGE_SPACINGS * spacing,
+        cells,
+        seconds: clock.elapsed().as_secs_f64(),
+    })
+}
+
+/// Rays per side giving about `per_view` points per view of the warp sections' turntable
+/// on `mesh`, from the hit fraction of a small noiseless probe set.
+fn rays_for(mesh: &Mesh, per_view: usize, seed: u64) -> Result<usize> {
+    let probe = SynthSpec {
+        views: Views::turntable(WARP_VIEWS),
+        rays: (PROBE_RAYS, PROBE_RAYS),
+        sigma: Sigma::Relative(0.0),
+        seed,
+        ..SynthSpec::default()
+    };
+    let set = generate(mesh.clone(), &probe).context("probe set")?;
+    let hit = set.total_points() as f64 / (WARP_VIEWS * PROBE_RAYS * PROBE_RAYS) as f64;
+    if hit <= 0.0 {
+        bail!("the probe scans saw nothing of the mesh");
+    }
+    Ok(((per_view as f64 / hit).sqrt().round() as usize).clamp(8, MAX_RAYS_PER_SIDE))
+}
+
+/// The scan set of one warp-section row.
+fn warp_spec(shape: &str, radius: f64, rays: usize, case: WarpCase, seed: u64) -> SynthSpec {
+    let sigma = WARP_NOISE_PCT / 100.0;
+    SynthSpec {
+        views: Views::turntable(WARP_VIEWS),
+        rays: (rays, rays),
+        sigma: Sigma::Relative(sigma),
+        warp: match case {
+            WarpCase::Warp(k) => Some(Sigma::Relative(k * sigma)),
+            WarpCase::Misreg => None,
+        },
+        misregistration: match case {
+            WarpCase::Warp(_) => None,
+            WarpCase::Misreg => Some((WARP_MISREG_DEG, WARP_MISREG_SIGMAS * sigma * radius)),
+        },
+        seed,
+        mesh_name: shape.to_string(),
+        ..SynthSpec::default()
+    }
+}
+
+/// The warp sections' rows: every `--warp-shapes` shape in every `--warp-cases` case.
+fn warp_rows(opts: &Options, runner: &Runner, root: &Path) -> Result<Vec<Row>> {
+    let methods = with_peers(&Method::WARP, runner.peers.as_ref());
+    let total = opts.warp_shapes.len() * opts.warp_cases.len();
+    let mut rows = Vec::with_capacity(total);
+    for shape in &opts.warp_shapes {
+        let mesh = load_mesh(shape, root)?;
+        let truth = MeshIndex::new(&mesh)?;
+        let (_, radius) = mesh.bounding_sphere();
+        let rays = rays_for(&mesh, opts.warp_points, opts.seed)
+            .with_context(|| format!("{shape}: cannot size the rays"))?;
+        for &case in &opts.warp_cases {
+            let spec = warp_spec(shape, radius, rays, case, opts.seed);
+            let labels = RowLabels {
+                noise: noise_label(WARP_NOISE_PCT),
+                views: format!("turntable{WARP_VIEWS}"),
+                misreg: match case {
+                    WarpCase::Warp(_) => Misreg::None.label().into(),
+                    WarpCase::Misreg => format!("{WARP_MISREG_DEG}°, {WARP_MISREG_SIGMAS}σ"),
+                },
+                case: Some(case),
+            };
+            let row = synthetic_row(&mesh, &truth, &spec, labels, runner, opts, &methods)?;
+            eprintln!(
+                "{}",
+                progress_line(rows.len() + 1, total, &row, row.seconds)
+            );
+            rows.push(row);
+        }
+    }
+    Ok(rows)
 }
 
 fn world_scans(set: &SynthSet) -> Vec<WorldScan> {
@@ -659,9 +1150,20 @@ fn load_mesh(name: &str, root: &Path) -> Result<Mesh> {
 /// A description of the row for the progress line.
 fn progress_line(index: usize, total: usize, row: &Row, secs: f64) -> String {
     let mut s = format!(
-        "[{index}/{total}] {} {} {} misreg {}: {} points, {:.1} views/pt;",
-        row.shape, row.noise, row.views, row.misreg, row.points, row.views_per_point
+        "[{index}/{total}] {} {} {} misreg {}",
+        row.shape, row.noise, row.views, row.misreg
     );
+    if let Some(WarpCase::Warp(_)) = row.case {
+        let _ = write!(s, " warp {:.2}σ", row.warp_rms / row.sigma);
+    }
+    let _ = write!(
+        s,
+        ": {} points, {:.1} views/pt;",
+        row.points, row.views_per_point
+    );
+    if let Some(d) = row.disagreement() {
+        let _ = write!(s, " disagreement {d:.2}σ;");
+    }
     for c in &row.cells {
         if c.method == Method::Noisy {
             continue;
@@ -728,7 +1230,8 @@ fn views_per_point(scans: &[WorldScan]) -> Result<f64> {
 }
 
 /// The ten real bunny scans, denoised as a set and measured against `bun_zipper.ply`.
-fn real_bunny(opts: &Options, base: &Params, root: &Path) -> Result<Row> {
+fn real_bunny(opts: &Options, runner: &Runner, root: &Path) -> Result<Row> {
+    let clock = Instant::now();
     let dir = root.join("data/bunny");
     let entries = read_conf(&dir.join("bun.conf"))?;
     let mut scans = Vec::with_capacity(entries.len());
@@ -761,26 +1264,37 @@ fn real_bunny(opts: &Options, base: &Params, root: &Path) -> Result<Row> {
         seed: opts.seed,
         ..EvalOptions::default()
     };
-    let cells = run_methods(&scans, &truth, &eval, base, NoiseSigma::Auto, &opts.methods);
-    // The σ the n-channel runs estimated (the same for own and consensus).
-    let sigma = {
-        let mut p = params_for(base, NoiseSigma::Auto, Method::Consensus);
-        p.flow.iterations = 0;
-        let targets: Vec<usize> = (0..scans.len()).collect();
-        denoise(&inputs(&scans), &targets, &p, &Silent)?
-            .report
-            .sigma
+    let methods = with_peers(&opts.methods, runner.peers.as_ref());
+    let cells = run_methods(&scans, &truth, &eval, runner, NoiseSigma::Auto, &methods);
+    // The σ the n-channel runs estimated (the same for every one of them).
+    let estimated = cells
+        .iter()
+        .find_map(|c| c.report.as_ref().map(|r| r.sigma));
+    let sigma = match estimated {
+        Some(s) => s,
+        None => {
+            let mut p = params_for(&runner.base, NoiseSigma::Auto, Method::Consensus);
+            p.flow.iterations = 0;
+            let targets: Vec<usize> = (0..scans.len()).collect();
+            denoise(&inputs(&scans), &targets, &p, &Silent)?
+                .report
+                .sigma
+        }
     };
     Ok(Row {
         shape: "real bunny".into(),
         noise: "real".into(),
         views: format!("{} scans", scans.len()),
         misreg: "as registered".into(),
+        case: None,
+        warp_rms: 0.0,
+        rays: 0,
         points: scans.iter().map(|s| s.points.len()).sum(),
         sigma,
         views_per_point: views_per_point(&scans)?,
         edge_distance: EDGE_SPACINGS * spacing,
         cells,
+        seconds: clock.elapsed().as_secs_f64(),
     })
 }
 
@@ -919,10 +1433,14 @@ from the true ones only with mis-registration). The methods:
   merged channel would move every point along the first scan's rays.
 - **own**: n channels (one per scan), `flow.update: own` (the paper's update: only the
   point's own scan evolves, the other scans act through the metric).
-- **consensus**: n channels with the defaults (`flow.update: consensus`, quadric heights
-  of the other scans, fidelity 0.2).
+- **consensus**: n channels with `Params::default()` as it is (`flow.update: consensus`,
+  quadric heights of the other scans, robust fusion, no registration).
 - **pca**: a plain baseline, not the flow: every point of the merged cloud projected onto
   the PCA plane of its k = `neighbors.k_min` (16) nearest points, itself included.
+- **warp**, **rigid** (with `--methods`, and in the warp sections): consensus with
+  `registration: warp` or `rigid`, the scans refined against each other before the flow.
+- **jet**, **bilateral**, **mls**: the peer smoothers of `scripts/peers/` (CGAL, PCL;
+  docs/peers.md) on the merged noisy cloud, when their programs are built.
 
 Every Beltrami method uses `Params::default()` with `noise_sigma` = the true σ (unless
 the settings below say otherwise), channel weights left to the default. **RMS ÷ noisy**
@@ -945,8 +1463,8 @@ mesh's boundary (the holes in the base) and a few creases of the reconstruction.
 
 Targets from the issue (CAD part and bunny mesh, 4–6 views, 1 % noise): established
 smoothers (CGAL bilateral and jet, PCL MLS) reach RMS ÷ noisy of 0.29–0.37; the goal is
-≤ 0.25, and ≤ 0.35 near edges. Those peer figures were not measured on these sets; the
-`pca` column is the in-house baseline on exactly the same data.";
+≤ 0.25, and ≤ 0.35 near edges. Where the peer columns are present they are measured on
+exactly the same data; the `pca` column is the in-house baseline.";
 
 /// The hand-written intro of an existing output file (between the markers), if any.
 fn existing_intro(out: Option<&Path>) -> Option<String> {
@@ -966,21 +1484,27 @@ fn small_misreg_bound() -> f64 {
     2.0 * (SMALL_MISREG_DEG.to_radians() / 2.0).sin() + SMALL_MISREG_FRACTION
 }
 
+/// Shape, view set and the points of its set.
+type PointCount = (String, String, usize);
+
 struct Header<'a> {
     command: String,
     opts: &'a Options,
     params: &'a Params,
+    peers: Option<&'a Peers>,
     elapsed_s: f64,
     synthetic_s: f64,
+    warp_s: f64,
     load_start: String,
     /// Read when the run starts, so a commit made during a long run does not show.
     commit: String,
-    intro: String,
+    /// The hand-written intro: the file's, else [`DEFAULT_INTRO`] (none with `--only-warp`).
+    intro: Option<String>,
     appendix: Option<String>,
-    point_counts: Vec<(String, String, usize)>,
+    point_counts: Vec<PointCount>,
 }
 
-fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
+fn render(h: &Header, rows: &[Row], warp: &[Row], bunny: Option<&Row>) -> String {
     let o = h.opts;
     let mut md = String::new();
     let _ = writeln!(md, "# Results\n");
@@ -988,12 +1512,24 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
     let _ = writeln!(md, "- date: {}", today());
     let _ = writeln!(md, "- machine: {}", machine());
     let _ = writeln!(md, "- commit: {}", h.commit);
-    let _ = write!(
-        md,
-        "- run time: {:.1} min for {} synthetic rows",
-        h.synthetic_s / 60.0,
-        rows.len()
-    );
+    let _ = write!(md, "- run time:");
+    if !o.only_warp {
+        let _ = write!(
+            md,
+            " {:.1} min for {} synthetic rows",
+            h.synthetic_s / 60.0,
+            rows.len()
+        );
+    }
+    if o.warp_rows {
+        let _ = write!(
+            md,
+            "{} {:.1} min for {} warp-section rows",
+            if o.only_warp { "" } else { "," },
+            h.warp_s / 60.0,
+            warp.len()
+        );
+    }
     if bunny.is_some() {
         let _ = write!(md, ", {:.1} min with the real bunny", h.elapsed_s / 60.0);
     }
@@ -1009,39 +1545,14 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     md.push('\n');
-    let _ = writeln!(md, "{INTRO_BEGIN}\n\n{}\n\n{INTRO_END}\n", h.intro);
+    if let Some(intro) = &h.intro {
+        let _ = writeln!(md, "{INTRO_BEGIN}\n\n{intro}\n\n{INTRO_END}\n");
+    }
 
     let _ = writeln!(md, "## Settings\n");
-    let _ = writeln!(
-        md,
-        "- scanner: {} × {} rays per sensor, field of view just covering the bounding \
-         sphere, sensors at 3 bounding radii; `ringN`: N sensors on a ring {}° above the \
-         equator; `turntableN`: N sensors on two interleaved rings at +20° and −15°. Seed {}.",
-        o.rays, o.rays, RING_ELEVATION_DEG, o.seed
-    );
-    if !h.point_counts.is_empty() {
-        let counts: Vec<String> = h
-            .point_counts
-            .iter()
-            .map(|(s, v, n)| format!("{s} {v} {n}"))
-            .collect();
-        let _ = writeln!(md, "- points per set: {}", counts.join(", "));
+    if !o.only_warp {
+        main_settings(&mut md, h, rows);
     }
-    let bound = small_misreg_bound();
-    let _ = writeln!(
-        md,
-        "- mis-registration `small`: each written pose is the true one followed by a \
-         rotation of up to {SMALL_MISREG_DEG}° about the bounding-sphere centre (random axis) \
-         and a translation of up to {} % of the bounding radius (random direction). A \
-         surface point moves by at most {:.2} ‰ of the radius: {:.2} σ at 0.5 % noise, \
-         {:.2} σ at 1 %, {:.2} σ at 2 % — small next to the noise, as after a good ICP.",
-        100.0 * SMALL_MISREG_FRACTION,
-        1000.0 * bound,
-        bound / 0.005,
-        bound / 0.01,
-        bound / 0.02
-    );
-    misreg_note(&mut md, rows, o);
     let sigma_text = match o.sigma {
         SigmaMode::True => "the true σ of the set",
         SigmaMode::Auto => "`auto` (estimated per job)",
@@ -1060,7 +1571,9 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         "- parameters: `Params::default()`, `noise_sigma` = {sigma_text}; overrides: \
          {overrides}. So: β {}, dt {}, {} iterations, fidelity {}, k_min {}, k_max {}, \
          R = max({} σ, r_kmin), grid {}/{}, {} interpolation, {} normals, own height {}, \
-         moves: {}; alone and merged use `flow.update: {}`.",
+         moves: {}, fusion {} (Tukey cutoff {}), registration {}. Alone, merged and \
+         consensus use these as they are (`flow.update: {}`); own sets `flow.update: own`, \
+         warp and rigid set `registration: warp` and `rigid`.",
         h.params.flow.beta,
         h.params.flow.dt,
         h.params.flow.iterations,
@@ -1086,6 +1599,12 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
                  the merged cloud, which fails the single-view test)"
             }
         },
+        match h.params.fusion.mode {
+            FusionMode::Robust => "robust",
+            FusionMode::Guarded => "guarded",
+        },
+        h.params.fusion.cutoff,
+        registration_name(h.params.registration),
         match h.params.flow.update {
             UpdateMode::Own => "own",
             UpdateMode::Consensus => "consensus",
@@ -1095,23 +1614,23 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         md,
         "- evaluation: `EvalOptions::default()` (100 000 surface samples, sharp edges at \
          30°), seed {}, `edge_distance` = {EDGE_SPACINGS} × the set's sample spacing \
-         (angular step × mean range, the mean over its scans).",
+         (angular step × mean range, the mean over its scans), the same for every method \
+         of a row, peers included.",
         o.seed
     );
+    peers_note(&mut md, h);
     md.push('\n');
 
     // Headline matrices: 1 % noise (or the first noise level), one per (views, misreg).
-    let methods: Vec<Method> = o
-        .methods
-        .iter()
-        .copied()
+    let methods: Vec<Method> = with_peers(&o.methods, h.peers)
+        .into_iter()
         .filter(|&m| m != Method::Noisy)
         .collect();
-    if let Some(&head_noise) = o.noise_pct.first() {
+    if let (Some(&head_noise), false) = (o.noise_pct.first(), rows.is_empty()) {
         let _ = writeln!(
             md,
             "## At a glance: {} noise\n\nRMS ÷ noisy, and near-edge RMS ÷ noisy in brackets \
-             (— where the mesh has no sharp edge).\n",
+             (— where the mesh has no sharp edge). {DISAGREEMENT_TEXT}\n",
             noise_label(head_noise)
         );
         for &v in &o.views {
@@ -1128,23 +1647,23 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
                     continue;
                 }
                 let _ = writeln!(md, "**{}, mis-registration {}**\n", v.label(), m.label());
-                let mut head = "| shape | points | views/pt |".to_string();
-                let mut rule = "|---|---:|---:|".to_string();
+                let mut head = "| shape | points | views/pt | disagr. ÷ σ |".to_string();
+                let mut rule = "|---|---:|---:|---:|".to_string();
                 for m in &methods {
                     let _ = write!(head, " {} |", m.name());
                     rule.push_str("---:|");
                 }
                 let _ = writeln!(md, "{head}\n{rule}");
                 for r in block {
-                    let mut line =
-                        format!("| {} | {} | {:.2} |", r.shape, r.points, r.views_per_point);
+                    let mut line = format!(
+                        "| {} | {} | {:.2} | {} |",
+                        r.shape,
+                        r.points,
+                        r.views_per_point,
+                        fixed2(r.disagreement())
+                    );
                     for &m in &methods {
-                        let cell = match (r.rms_ratio(m), r.edge_ratio(m)) {
-                            (Some(a), Some(e)) => format!("{a:.3} ({e:.3})"),
-                            (Some(a), None) => format!("{a:.3}"),
-                            _ => "failed".into(),
-                        };
-                        let _ = write!(line, " {cell} |");
+                        let _ = write!(line, " {} |", ratio_cell(r, m));
                     }
                     let _ = writeln!(md, "{line}");
                 }
@@ -1180,7 +1699,11 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         bunny_table(&mut md, b);
     }
 
-    let _ = writeln!(md, "## All rows\n");
+    warp_sections(&mut md, warp, o.warp_points);
+
+    if !rows.is_empty() {
+        let _ = writeln!(md, "## All rows\n");
+    }
     for &noise in &o.noise_pct {
         for &v in &o.views {
             for &m in &o.misreg {
@@ -1210,6 +1733,274 @@ fn render(h: &Header, rows: &[Row], bunny: Option<&Row>) -> String {
         let _ = writeln!(md, "{APPENDIX_BEGIN}\n\n{a}\n\n{APPENDIX_END}");
     }
     md
+}
+
+/// The settings that only the main table's rows have: scanner, points, mis-registration.
+fn main_settings(md: &mut String, h: &Header, rows: &[Row]) {
+    let o = h.opts;
+    let _ = writeln!(
+        md,
+        "- scanner: {} × {} rays per sensor, field of view just covering the bounding \
+         sphere, sensors at 3 bounding radii; `ringN`: N sensors on a ring {}° above the \
+         equator; `turntableN`: N sensors on two interleaved rings at +20° and −15°. Seed {}.",
+        o.rays, o.rays, RING_ELEVATION_DEG, o.seed
+    );
+    if !h.point_counts.is_empty() {
+        let counts: Vec<String> = h
+            .point_counts
+            .iter()
+            .map(|(s, v, n)| format!("{s} {v} {n}"))
+            .collect();
+        let _ = writeln!(md, "- points per set: {}", counts.join(", "));
+    }
+    let bound = small_misreg_bound();
+    let _ = writeln!(
+        md,
+        "- mis-registration `small`: each written pose is the true one followed by a \
+         rotation of up to {SMALL_MISREG_DEG}° about the bounding-sphere centre (random axis) \
+         and a translation of up to {} % of the bounding radius (random direction). A \
+         surface point moves by at most {:.2} ‰ of the radius: {:.2} σ at 0.5 % noise, \
+         {:.2} σ at 1 %, {:.2} σ at 2 % — small next to the noise, as after a good ICP.",
+        100.0 * SMALL_MISREG_FRACTION,
+        1000.0 * bound,
+        bound / 0.005,
+        bound / 0.01,
+        bound / 0.02
+    );
+    misreg_note(md, rows, o);
+}
+
+/// The sections "Calibration warp" and "Mis-registration larger than σ" (the rows there are).
+fn warp_sections(md: &mut String, rows: &[Row], points_per_view: usize) {
+    let warped: Vec<&Row> = rows
+        .iter()
+        .filter(|r| matches!(r.case, Some(WarpCase::Warp(_))))
+        .collect();
+    let misregistered: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.case == Some(WarpCase::Misreg))
+        .collect();
+    let setup = format!(
+        "Each row: a {WARP_VIEWS}-view turntable (`Views::turntable({WARP_VIEWS})`: two \
+         interleaved rings at +20° and −15°), depth noise σ = {WARP_NOISE_PCT} % of the \
+         bounding radius, rays per side chosen per shape for about {points_per_view} points \
+         per view (the *rays* column). Methods: noisy, merged and consensus as in the main \
+         table; **warp** and **rigid** are consensus with `registration: warp` and `rigid` \
+         (the scans refined against each other before the flow); jet, bilateral and mls are \
+         the peers. Cells: RMS ÷ noisy (near-edge RMS ÷ noisy). {DISAGREEMENT_TEXT} *row s*: \
+         the whole row, simulation and evaluation included."
+    );
+    if !warped.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Calibration warp\n\n{setup} The poses are the true ones; every scan's ranges \
+             carry a smooth depth bias (`SynthSpec::warp`: Legendre polynomials of degree \
+             ≤ 2 in the image coordinates, random per scan) whose RMS over the scan's points \
+             is the row's multiple of σ (*warp ÷ σ*: as achieved, the mean over the scans).\n"
+        );
+        warp_block(md, &warped);
+    }
+    if !misregistered.is_empty() {
+        let bound = 2.0 * (WARP_MISREG_DEG.to_radians() / 2.0).sin() / (WARP_NOISE_PCT / 100.0)
+            + WARP_MISREG_SIGMAS;
+        let _ = writeln!(
+            md,
+            "## Mis-registration larger than σ\n\n{setup} No warp; every written pose is the \
+             true one followed by a rotation of up to {WARP_MISREG_DEG}° about the \
+             bounding-sphere centre and a translation of up to {WARP_MISREG_SIGMAS} σ: a point \
+             on the bounding sphere moves by up to {bound:.1} σ.\n"
+        );
+        warp_block(md, &misregistered);
+    }
+}
+
+/// One warp section: the matrix, a best-peer-against-Beltrami line per row, and per row
+/// the detail table with what the registration and the peers reported.
+fn warp_block(md: &mut String, rows: &[&Row]) {
+    let Some(first) = rows.first() else {
+        return;
+    };
+    let methods: Vec<Method> = first
+        .cells
+        .iter()
+        .map(|c| c.method)
+        .filter(|&m| m != Method::Noisy)
+        .collect();
+    let mut head =
+        "| shape | case | rays | points | warp ÷ σ | disagr. ÷ σ | noisy RMS |".to_string();
+    let mut rule = "|---|---|---:|---:|---:|---:|---:|".to_string();
+    for m in &methods {
+        let _ = write!(head, " {} |", m.name());
+        rule.push_str("---:|");
+    }
+    let _ = writeln!(md, "{head} row s |\n{rule}---:|");
+    for r in rows {
+        let mut line = format!(
+            "| {} | {} | {} | {} | {:.2} | {} | {} |",
+            r.shape,
+            r.case.map_or(String::new(), WarpCase::label),
+            r.rays,
+            r.points,
+            r.warp_rms / r.sigma,
+            fixed2(r.disagreement()),
+            r.noisy().map_or("—".into(), |n| sig3(n.pred_to_gt.rms))
+        );
+        for &m in &methods {
+            let _ = write!(line, " {} |", ratio_cell(r, m));
+        }
+        let _ = writeln!(md, "{line} {:.0} |", r.seconds);
+    }
+    md.push('\n');
+    for r in rows {
+        let _ = writeln!(md, "- {}", best_line(r));
+    }
+    md.push('\n');
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "### {}, {}\n",
+            r.shape,
+            r.case.map_or(String::new(), WarpCase::label)
+        );
+        detail_table(md, std::slice::from_ref(r));
+        let notes = row_notes(r);
+        if !notes.is_empty() {
+            let _ = writeln!(md, "{}\n", notes.join("\n"));
+        }
+    }
+}
+
+/// "best peer … ; best Beltrami … ; ratio" for one row.
+fn best_line(r: &Row) -> String {
+    let name = format!(
+        "{}, {}",
+        r.shape,
+        r.case.map_or(String::new(), WarpCase::label)
+    );
+    let peer = r.best(|m| matches!(m, Method::Peer(_)));
+    let flow = r.best(Method::is_beltrami);
+    let describe = |(m, rms): (Method, f64)| {
+        format!(
+            "{} RMS {} ({} of noisy)",
+            m.name(),
+            sig3(rms),
+            ratio(r.rms_ratio(m))
+        )
+    };
+    match (peer, flow) {
+        (Some(p), Some(b)) => format!(
+            "{name}: best peer {}; best Beltrami {}; Beltrami ÷ peer {:.2}",
+            describe(p),
+            describe(b),
+            b.1 / p.1
+        ),
+        (None, Some(b)) => format!("{name}: best Beltrami {} (no peer ran)", describe(b)),
+        (Some(p), None) => format!("{name}: best peer {} (no Beltrami run)", describe(p)),
+        (None, None) => format!("{name}: nothing ran"),
+    }
+}
+
+/// Whether the library applied the registration's correction, where its report says so
+/// (read through serde, so that this builds with reports without the field too).
+fn registration_applied(reg: &RegistrationReport) -> Option<bool> {
+    serde_json::to_value(reg).ok()?.get("applied")?.as_bool()
+}
+
+/// What the registration did (warp, rigid) and what the peers said, one line each.
+fn row_notes(r: &Row) -> Vec<String> {
+    let mut notes = Vec::new();
+    for c in &r.cells {
+        if let Some(rep) = &c.report {
+            if let Some(reg) = &rep.registration {
+                let in_sigma = |v: Option<f64>| fixed2(v.map(|x| x / r.sigma));
+                let largest = reg.scans.iter().map(|s| s.rms_move).fold(0.0, f64::max);
+                notes.push(format!(
+                    "- {}: registration residual {} σ before, {} σ after{}; largest RMS move \
+                     of a scan {:.2} σ; disagreement after it {:.2} σ; {:.1} s of the \
+                     method's {:.1} s.",
+                    c.method.name(),
+                    in_sigma(reg.residual_before),
+                    in_sigma(reg.residual_after),
+                    match registration_applied(reg) {
+                        Some(true) => ", applied",
+                        Some(false) => ", not applied (the scans kept as given)",
+                        None => "",
+                    },
+                    largest / r.sigma,
+                    rep.disagreement / r.sigma,
+                    rep.timings.registration_s,
+                    c.result.as_ref().map_or(f64::NAN, |x| x.1)
+                ));
+            }
+        }
+        for n in &c.notes {
+            notes.push(format!("- {}: {n}", c.method.name()));
+        }
+    }
+    notes
+}
+
+/// What the *disagr. ÷ σ* column is.
+const DISAGREEMENT_TEXT: &str = "*disagr. ÷ σ*: how far apart the scans are, the consensus \
+run's measured disagreement (`DenoiseReport::disagreement`: the median over scan pairs of the \
+median distance from one scan's points to the other's local plane, where they overlap) in \
+units of the set's σ.";
+
+/// RMS ÷ noisy, with the near-edge ratio in brackets where there is one.
+fn ratio_cell(r: &Row, m: Method) -> String {
+    match (r.rms_ratio(m), r.edge_ratio(m)) {
+        (Some(a), Some(e)) => format!("{a:.3} ({e:.3})"),
+        (Some(a), None) => format!("{a:.3}"),
+        _ => "failed".into(),
+    }
+}
+
+/// Two decimals, or — for nothing.
+fn fixed2(v: Option<f64>) -> String {
+    v.map_or("—".into(), |x| format!("{x:.2}"))
+}
+
+fn registration_name(r: RegistrationMode) -> &'static str {
+    match r {
+        RegistrationMode::Off => "off",
+        RegistrationMode::Rigid => "rigid",
+        RegistrationMode::Warp => "warp",
+    }
+}
+
+/// Which peer programs ran, how, and which were missing.
+fn peers_note(md: &mut String, h: &Header) {
+    let _ = match h.peers {
+        None if h.opts.peers == PeerChoice::Off => writeln!(md, "- peers: off (`--no-peers`)."),
+        None => writeln!(
+            md,
+            "- peers: not run (no `peer_jet`, `peer_bilateral`, `peer_mls` found; \
+             scripts/peers/install.sh && scripts/peers/build.sh make them)."
+        ),
+        Some(p) => writeln!(
+            md,
+            "- peers: {} (docs/peers.md: CGAL jet and bilateral smoothing, PCL MLS, their \
+             parameters fixed there), the programs of `{}`, each on the row's merged noisy \
+             world-frame cloud, written to PLY and read back in the same order, \
+             `--threads {}`. Their *s* is the program's own `seconds:` line (smoothing \
+             only, no file I/O). They see one cloud, no poses and no σ.{}",
+            p.available
+                .iter()
+                .map(|x| x.name())
+                .collect::<Vec<_>>()
+                .join(", "),
+            p.dir
+                .strip_prefix(env!("CARGO_MANIFEST_DIR"))
+                .unwrap_or(&p.dir)
+                .display(),
+            p.threads,
+            if p.available.len() < Peer::ALL.len() {
+                " The others were not found."
+            } else {
+                ""
+            }
+        ),
+    };
 }
 
 /// Which rows have mis-registration, and how much it changed the ratios in this run.
@@ -1361,23 +2152,24 @@ fn bunny_table(md: &mut String, r: &Row) {
 fn detail_table(md: &mut String, rows: &[&Row]) {
     let _ = writeln!(
         md,
-        "| shape | points | σ | views/pt | method | RMS | RMS ÷ noisy | edge ÷ noisy | \
-         Chamfer ×10⁴ | P2M ×10⁴ | s |\n\
-         |---|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"
+        "| shape | points | σ | views/pt | disagr. ÷ σ | method | RMS | RMS ÷ noisy | \
+         edge ÷ noisy | Chamfer ×10⁴ | P2M ×10⁴ | s |\n\
+         |---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"
     );
     for r in rows {
         let mut first = true;
         for c in &r.cells {
             let lead = if first {
                 format!(
-                    "| {} | {} | {} | {:.2} |",
+                    "| {} | {} | {} | {:.2} | {} |",
                     r.shape,
                     r.points,
                     sig3(r.sigma),
-                    r.views_per_point
+                    r.views_per_point,
+                    fixed2(r.disagreement())
                 )
             } else {
-                "| | | | |".to_string()
+                "| | | | | |".to_string()
             };
             first = false;
             let rest = match &c.result {
@@ -1407,19 +2199,8 @@ fn detail_table(md: &mut String, rows: &[&Row]) {
     md.push('\n');
 }
 
-fn main() -> Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let opts = parse_args(&args)?;
-    let base = build_params(&opts.sets)?;
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let command = std::iter::once("cargo run --release --example results_table --".to_string())
-        .chain(args.iter().map(|a| quote(a)))
-        .collect::<Vec<_>>()
-        .join(" ");
-    let start = Instant::now();
-    let load_start = load_average();
-    let commit = git_commit(root);
-
+/// The main table's rows: every shape, noise level, view set and mis-registration.
+fn main_rows(opts: &Options, runner: &Runner, root: &Path) -> Result<(Vec<Row>, Vec<PointCount>)> {
     let wanted = |noise: f64, m: Misreg| {
         opts.all_rows || m == Misreg::None || Some(&noise) == opts.noise_pct.first()
     };
@@ -1430,9 +2211,9 @@ fn main() -> Result<()> {
         .filter(|&(n, m)| wanted(n, m))
         .count();
     let total = opts.shapes.len() * opts.views.len() * combos;
-    let mut rows = Vec::with_capacity(total);
-    let mut point_counts = Vec::new();
-    let mut done = 0;
+    let methods = with_peers(&opts.methods, runner.peers.as_ref());
+    let mut rows: Vec<Row> = Vec::with_capacity(total);
+    let mut point_counts: Vec<PointCount> = Vec::new();
     for shape in &opts.shapes {
         let mesh = load_mesh(shape, root)?;
         let truth = MeshIndex::new(&mesh)?;
@@ -1440,7 +2221,6 @@ fn main() -> Result<()> {
         for &noise in &opts.noise_pct {
             for &v in &opts.views {
                 for &m in opts.misreg.iter().filter(|&&m| wanted(noise, m)) {
-                    let clock = Instant::now();
                     let spec = SynthSpec {
                         views: v.views(),
                         rays: (opts.rays, opts.rays),
@@ -1455,80 +2235,96 @@ fn main() -> Result<()> {
                         mesh_name: shape.clone(),
                         ..SynthSpec::default()
                     };
-                    let set = generate(mesh.clone(), &spec)
-                        .with_context(|| format!("cannot simulate {shape}"))?;
-                    let scans = world_scans(&set);
-                    let spacing = set.scans.iter().map(|s| s.sample_spacing).sum::<f64>()
-                        / set.scans.len() as f64;
-                    let eval = EvalOptions {
-                        edge_distance: Some(EDGE_SPACINGS * spacing),
-                        seed: opts.seed,
-                        ..EvalOptions::default()
-                    };
-                    let sigma = match opts.sigma {
-                        SigmaMode::True => NoiseSigma::Given(set.sigma_abs),
-                        SigmaMode::Auto => NoiseSigma::Auto,
-                    };
-                    let cells = run_methods(&scans, &truth, &eval, &base, sigma, &opts.methods);
-                    let row = Row {
-                        shape: shape.clone(),
+                    let labels = RowLabels {
                         noise: noise_label(noise),
                         views: v.label(),
                         misreg: m.label().into(),
-                        points: set.total_points(),
-                        sigma: set.sigma_abs,
-                        views_per_point: set.mean_views_per_point,
-                        edge_distance: EDGE_SPACINGS * spacing,
-                        cells,
+                        case: None,
                     };
+                    let row = synthetic_row(&mesh, &truth, &spec, labels, runner, opts, &methods)?;
                     if !point_counts
                         .iter()
-                        .any(|(s, l, _): &(String, String, usize)| s == shape && *l == v.label())
+                        .any(|(s, l, _)| s == shape && *l == v.label())
                     {
                         point_counts.push((shape.clone(), v.label(), row.points));
                     }
-                    done += 1;
                     eprintln!(
                         "{}",
-                        progress_line(done, total, &row, clock.elapsed().as_secs_f64())
+                        progress_line(rows.len() + 1, total, &row, row.seconds)
                     );
                     rows.push(row);
                 }
             }
         }
     }
+    Ok((rows, point_counts))
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let opts = parse_args(&args)?;
+    if let Some(n) = opts.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("cannot set up the thread pool")?;
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let runner = Runner {
+        base: build_params(&opts.sets)?,
+        peers: Peers::find(&opts.peers, root, rayon::current_num_threads())?,
+    };
+    let command = std::iter::once("cargo run --release --example results_table --".to_string())
+        .chain(args.iter().map(|a| quote(a)))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let start = Instant::now();
+    let load_start = load_average();
+    let commit = git_commit(root);
+
+    let (rows, point_counts) = if opts.only_warp {
+        (Vec::new(), Vec::new())
+    } else {
+        main_rows(&opts, &runner, root)?
+    };
     let synthetic_s = start.elapsed().as_secs_f64();
-    let bunny = if opts.real_bunny {
-        let clock = Instant::now();
-        let row = real_bunny(&opts, &base, root)?;
-        eprintln!(
-            "{}",
-            progress_line(1, 1, &row, clock.elapsed().as_secs_f64())
-        );
+    let warp = if opts.warp_rows {
+        warp_rows(&opts, &runner, root)?
+    } else {
+        Vec::new()
+    };
+    let warp_s = start.elapsed().as_secs_f64() - synthetic_s;
+    let bunny = if opts.real_bunny && !opts.only_warp {
+        let row = real_bunny(&opts, &runner, root)?;
+        eprintln!("{}", progress_line(1, 1, &row, row.seconds));
         Some(row)
     } else {
         None
     };
     let elapsed_s = start.elapsed().as_secs_f64();
     eprintln!(
-        "synthetic rows {:.1} min, all {:.1} min",
+        "main rows {:.1} min, warp rows {:.1} min, all {:.1} min",
         synthetic_s / 60.0,
+        warp_s / 60.0,
         elapsed_s / 60.0
     );
 
     let header = Header {
         command,
         opts: &opts,
-        params: &base,
+        params: &runner.base,
+        peers: runner.peers.as_ref(),
         elapsed_s,
         synthetic_s,
+        warp_s,
         load_start,
         commit,
-        intro: existing_intro(opts.out.as_deref()).unwrap_or_else(|| DEFAULT_INTRO.to_string()),
+        intro: existing_intro(opts.out.as_deref())
+            .or_else(|| (!opts.only_warp).then(|| DEFAULT_INTRO.to_string())),
         appendix: existing_block(opts.out.as_deref(), APPENDIX_BEGIN, APPENDIX_END),
         point_counts,
     };
-    let md = render(&header, &rows, bunny.as_ref());
+    let md = render(&header, &rows, &warp, bunny.as_ref());
     match &opts.out {
         Some(path) => {
             std::fs::write(path, md).with_context(|| format!("cannot write {}", path.display()))?
