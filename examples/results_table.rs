@@ -23,7 +23,6 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use beltrami::eval::{evaluate, EvalOptions, EvalReport, GroundTruth};
-use beltrami::flow::registration::RegistrationReport;
 use beltrami::io::conf::read_conf;
 use beltrami::io::ply::{read_ply, write_ply, Encoding, PlyCloud, ReadOptions, ScalarType};
 use beltrami::mesh::{Mesh, MeshIndex};
@@ -539,7 +538,8 @@ fn parse_registration(key: &str, v: &str) -> Result<RegistrationMode> {
         "off" => RegistrationMode::Off,
         "rigid" => RegistrationMode::Rigid,
         "warp" => RegistrationMode::Warp,
-        _ => bail!("--set {key}: '{v}' is not off, rigid or warp"),
+        "rigid_warp" => RegistrationMode::RigidWarp,
+        _ => bail!("--set {key}: '{v}' is not off, rigid, warp or rigid_warp"),
     })
 }
 
@@ -1900,12 +1900,6 @@ fn best_line(r: &Row) -> String {
     }
 }
 
-/// Whether the library applied the registration's correction, where its report says so
-/// (read through serde, so that this builds with reports without the field too).
-fn registration_applied(reg: &RegistrationReport) -> Option<bool> {
-    serde_json::to_value(reg).ok()?.get("applied")?.as_bool()
-}
-
 /// What the registration did (warp, rigid) and what the peers said, one line each.
 fn row_notes(r: &Row) -> Vec<String> {
     let mut notes = Vec::new();
@@ -1921,10 +1915,10 @@ fn row_notes(r: &Row) -> Vec<String> {
                     c.method.name(),
                     in_sigma(reg.residual_before),
                     in_sigma(reg.residual_after),
-                    match registration_applied(reg) {
-                        Some(true) => ", applied",
-                        Some(false) => ", not applied (the scans kept as given)",
-                        None => "",
+                    if reg.applied {
+                        ", applied"
+                    } else {
+                        ", not applied (the scans kept as given)"
                     },
                     largest / r.sigma,
                     rep.disagreement / r.sigma,
@@ -1965,6 +1959,7 @@ fn registration_name(r: RegistrationMode) -> &'static str {
         RegistrationMode::Off => "off",
         RegistrationMode::Rigid => "rigid",
         RegistrationMode::Warp => "warp",
+        RegistrationMode::RigidWarp => "rigid_warp",
     }
 }
 
