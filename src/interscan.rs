@@ -107,11 +107,25 @@ pub fn inter_scan_residual(scans: &[&[[f64; 3]]]) -> InterScan {
     inter_scan_residual_with(scans, &InterScanOptions::default())
 }
 
-/// One scan's finite points, their k-d tree and sample spacing.
+/// One scan's finite points, their k-d tree, bounding box and sample spacing.
 struct Indexed<'a> {
     points: Cow<'a, [[f64; 3]]>,
     index: Option<ScanIndex>,
+    lo: [f64; 3],
+    hi: [f64; 3],
     spacing: Option<f64>,
+}
+
+impl Indexed<'_> {
+    /// Whether `q` lies within `r` of the bounding box (else no point is within `r`).
+    fn near_box(&self, q: &[f64; 3], r: f64) -> bool {
+        (0..3).all(|k| q[k] >= self.lo[k] - r && q[k] <= self.hi[k] + r)
+    }
+
+    /// Whether the bounding boxes come within `r` of each other.
+    fn boxes_within(&self, other: &Indexed<'_>, r: f64) -> bool {
+        (0..3).all(|k| self.lo[k] <= other.hi[k] + r && other.lo[k] <= self.hi[k] + r)
+    }
 }
 
 /// The inter-scan residual of `scans` (each a scan's points in one common frame).
@@ -130,12 +144,21 @@ pub fn inter_scan_residual_with(scans: &[&[[f64; 3]]], opts: &InterScanOptions) 
                 )
             };
             let index = ScanIndex::build(&points).ok();
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for p in points.iter() {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
             let spacing = index
                 .as_ref()
                 .and_then(|t| sample_spacing(&points, t, opts.spacing_samples));
             Indexed {
                 points,
                 index,
+                lo,
+                hi,
                 spacing,
             }
         })
@@ -215,6 +238,12 @@ fn pair_residual(
         return result;
     };
     let radius = opts.coverage_spacings * spacing;
+    // Exact shortcuts: a sample farther than `radius` from b's bounding box cannot be
+    // covered, so neither a pair whose boxes are that far apart nor such a sample needs a
+    // query (scan sets around an object have many pairs that do not overlap).
+    if !from.boxes_within(to, radius) {
+        return result;
+    }
     let bp = &to.points;
     let mut residuals: Vec<f64> = samples
         .into_par_iter()
@@ -222,6 +251,9 @@ fn pair_residual(
             || Vec::with_capacity(opts.neighbours),
             |buf, i| {
                 let q = from.points[i];
+                if !to.near_box(&q, radius) {
+                    return None;
+                }
                 buf.clear();
                 index.nearest(&q, opts.neighbours, buf);
                 let &(_, nearest_sq) = buf.first()?;

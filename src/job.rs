@@ -13,6 +13,7 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::interscan::{inter_scan_residual, InterScan};
 use crate::io::atomic::{self, Staged};
 use crate::io::config::JobSpec;
 use crate::io::ply::{
@@ -174,10 +175,63 @@ pub struct JobReport {
     pub load_s: f64,
     /// Seconds spent writing outputs.
     pub write_s: f64,
+    /// How well the scans agree with each other where they overlap, before and after
+    /// (world units; docs/metrics.md, "Inter-scan residual").
+    pub inter_scan: InterScanChange,
+    /// Seconds spent measuring `inter_scan` (both).
+    pub inter_scan_s: f64,
     /// Files written.
     pub outputs: Vec<PathBuf>,
     /// Warnings and notes (ignored PLY elements, dropped points).
     pub notes: Vec<String>,
+}
+
+/// The inter-scan residual of a job's scans before and after denoising.
+#[derive(Debug, Clone, Serialize)]
+pub struct InterScanChange {
+    /// On the input world positions of every scan.
+    pub before: InterScan,
+    /// With each target scan's points replaced by its denoised positions (non-targets as
+    /// read).
+    pub after: InterScan,
+    /// Pairs counted both before and after (a pair near the `min_covered` threshold can
+    /// be counted in one and not the other).
+    pub common_pairs: usize,
+    /// Mean of the `before` medians over those pairs.
+    pub common_before: Option<f64>,
+    /// Mean of the `after` medians over those pairs: with `common_before` the
+    /// like-for-like comparison.
+    pub common_after: Option<f64>,
+}
+
+/// Measures [`InterScanChange`]: `positions[k]` are the outputs of target `targets[k]`.
+pub fn inter_scan_change(
+    scans: &[LoadedScan],
+    targets: &[usize],
+    positions: &[Vec<[f64; 3]>],
+) -> InterScanChange {
+    let before: Vec<&[[f64; 3]]> = scans.iter().map(|s| s.world.as_slice()).collect();
+    let mut after = before.clone();
+    for (k, &t) in targets.iter().enumerate() {
+        after[t] = &positions[k];
+    }
+    let (before, after) = (inter_scan_residual(&before), inter_scan_residual(&after));
+    let common: Vec<(f64, f64)> = before
+        .pairs
+        .iter()
+        .zip(&after.pairs)
+        .filter_map(|(x, y)| Some((x.median?, y.median?)))
+        .collect();
+    let mean = |f: fn(&(f64, f64)) -> f64| {
+        (!common.is_empty()).then(|| common.iter().map(f).sum::<f64>() / common.len() as f64)
+    };
+    InterScanChange {
+        common_pairs: common.len(),
+        common_before: mean(|c| c.0),
+        common_after: mean(|c| c.1),
+        before,
+        after,
+    }
 }
 
 /// Per-scan part of the report.
@@ -726,6 +780,11 @@ pub fn run_job_with(
         }
     }
 
+    observer.phase("measuring inter-scan agreement");
+    let clock = Instant::now();
+    let inter_scan = inter_scan_change(&scans, &spec.targets, &outcome.positions);
+    let inter_scan_s = clock.elapsed().as_secs_f64();
+
     observer.phase("writing outputs");
     let clock = Instant::now();
     let encoding = if options.ascii || spec.output.ascii {
@@ -837,6 +896,8 @@ pub fn run_job_with(
         denoise: outcome.report,
         load_s,
         write_s,
+        inter_scan,
+        inter_scan_s,
         outputs,
         notes,
     })

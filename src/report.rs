@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::job::JobReport;
+use crate::job::{InterScanChange, JobReport};
 
 /// Outcome of one job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -182,6 +182,7 @@ impl RunReport {
                             );
                         }
                     }
+                    let _ = writeln!(s, "  {}", inter_scan_line(&r.inter_scan, r.inter_scan_s));
                     for o in &r.outputs {
                         let _ = writeln!(s, "  wrote {}", o.display());
                     }
@@ -238,6 +239,43 @@ impl RunReport {
         }
         let _ = writeln!(s);
         s
+    }
+}
+
+/// `inter-scan residual X → Y (ratio)`, world units (docs/metrics.md).
+fn inter_scan_line(c: &InterScanChange, seconds: f64) -> String {
+    let (before, after) = (&c.before, &c.after);
+    match (before.overall, after.overall) {
+        (Some(x), Some(y)) => {
+            let mut line = format!(
+                "inter-scan residual {x:.4e} → {y:.4e} ({:.3}): median distance to the other scans' local planes, over {}{} of {} scan pairs",
+                y / x,
+                before.pairs_counted,
+                if after.pairs_counted == before.pairs_counted {
+                    String::new()
+                } else {
+                    format!(" → {}", after.pairs_counted)
+                },
+                after.pairs.len()
+            );
+            let same =
+                c.common_pairs == before.pairs_counted && c.common_pairs == after.pairs_counted;
+            if let (false, Some(x), Some(y)) = (same, c.common_before, c.common_after) {
+                let _ = write!(
+                    line,
+                    "; {x:.4e} → {y:.4e} ({:.3}) over the {} counted in both",
+                    y / x,
+                    c.common_pairs
+                );
+            }
+            let _ = write!(line, " ({seconds:.2} s)");
+            line
+        }
+        _ => format!(
+            "inter-scan residual: not measured ({} of {} scan pairs overlap enough)",
+            before.pairs_counted.min(after.pairs_counted),
+            after.pairs.len()
+        ),
     }
 }
 
@@ -404,6 +442,70 @@ mod tests {
                 "/a/y.ply: dropped 3 of 9 points"
             ]
         );
+    }
+
+    #[test]
+    fn inter_scan_line_compares_like_for_like_pairs() {
+        use crate::interscan::{InterScan, InterScanOptions, PairResidual};
+        let scan = |medians: [Option<f64>; 2]| {
+            let pairs: Vec<PairResidual> = medians
+                .iter()
+                .zip([(0, 1), (1, 0)])
+                .map(|(&median, (a, b))| PairResidual {
+                    a,
+                    b,
+                    samples: 100,
+                    covered: 100,
+                    median,
+                })
+                .collect();
+            let counted: Vec<f64> = medians.iter().flatten().copied().collect();
+            InterScan {
+                overall: Some(counted.iter().sum::<f64>() / counted.len() as f64),
+                per_scan: vec![None, None],
+                spacing: vec![None, None],
+                pairs_counted: counted.len(),
+                pairs,
+                options: InterScanOptions::default(),
+            }
+        };
+        let change = |before, after, common_pairs, common_before, common_after| InterScanChange {
+            before: scan(before),
+            after: scan(after),
+            common_pairs,
+            common_before,
+            common_after,
+        };
+        let c = change(
+            [Some(2.0), Some(2.0)],
+            [Some(1.0), Some(1.0)],
+            2,
+            Some(2.0),
+            Some(1.0),
+        );
+        assert_eq!(
+            inter_scan_line(&c, 0.5),
+            "inter-scan residual 2.0000e0 → 1.0000e0 (0.500): median distance to the other scans' local planes, over 2 of 2 scan pairs (0.50 s)"
+        );
+        let c = change(
+            [Some(2.0), None],
+            [Some(1.0), Some(3.0)],
+            1,
+            Some(2.0),
+            Some(1.0),
+        );
+        let line = inter_scan_line(&c, 0.5);
+        assert!(line.contains("2.0000e0 → 2.0000e0 (1.000)"), "{line}");
+        assert!(line.contains("over 1 → 2 of 2 scan pairs; 2.0000e0 → 1.0000e0 (0.500) over the 1 counted in both"), "{line}");
+        let mut c = change(
+            [Some(2.0), None],
+            [Some(1.0), None],
+            1,
+            Some(2.0),
+            Some(1.0),
+        );
+        c.before.overall = None;
+        assert!(inter_scan_line(&c, 0.5).contains("not measured"));
     }
 
     fn run(statuses: &[JobStatus], interrupted: bool) -> RunReport {

@@ -3,6 +3,7 @@
 mod bunny;
 mod cli;
 mod hardening;
+mod interscan;
 mod parsers;
 mod quality;
 mod support;
