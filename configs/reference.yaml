@@ -31,6 +31,11 @@ params:                           # defaults for every job; a job's own `params`
     threshold: 2.5                # robust: inlier threshold in robust σ (never below σ), 1 to 10
     inliers_only: true            # robust: resample only the inliers (edge-aware)
   non_finite: fail                # NaN/infinite input coordinates: fail (refuse the scan) | drop (drop them, with a warning)
+  fusion:
+    mode: robust                  # robust (Tukey biweight of all scans' heights on max(σ, scale)) | guarded (each height refused beyond 3σ of the point)
+    scale: auto                   # the scans' disagreement in world units (≥ 0), or auto (measured where they overlap)
+    cutoff: 4.685                 # robust: a height beyond cutoff · scale from the estimate gets weight 0, 1 to 20
+  registration: auto              # off | rigid | warp | rigid_warp | auto (rigid or warp, whichever explains the overlaps better; applied only when it lowers their distance to ≤ 0.8)
 
 jobs:                             # required, at least one
   - name: reference               # required, unique; letters, digits, `_`, `-`, `.` and the like (used in file names)

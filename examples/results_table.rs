@@ -539,6 +539,7 @@ fn parse_registration(key: &str, v: &str) -> Result<RegistrationMode> {
         "rigid" => RegistrationMode::Rigid,
         "warp" => RegistrationMode::Warp,
         "rigid_warp" => RegistrationMode::RigidWarp,
+        "auto" => RegistrationMode::Auto,
         _ => bail!("--set {key}: '{v}' is not off, rigid, warp or rigid_warp"),
     })
 }
@@ -1960,6 +1961,7 @@ fn registration_name(r: RegistrationMode) -> &'static str {
         RegistrationMode::Rigid => "rigid",
         RegistrationMode::Warp => "warp",
         RegistrationMode::RigidWarp => "rigid_warp",
+        RegistrationMode::Auto => "auto",
     }
 }
 

@@ -227,6 +227,9 @@ pub enum RegistrationMode {
     Warp,
     /// Both at once.
     RigidWarp,
+    /// `rigid` and `warp` both, and the one that lowers the median overlap distance more
+    /// (of those applied); neither when neither is applied.
+    Auto,
 }
 
 /// What to do with points whose coordinates are NaN or infinite.
@@ -256,7 +259,7 @@ pub struct Params {
     pub non_finite: NonFinitePolicy,
     /// Fusion of the scans' heights.
     pub fusion: FusionParams,
-    /// Refinement of the scans against each other. Default `off`.
+    /// Refinement of the scans against each other. Default `auto`.
     pub registration: RegistrationMode,
 }
 
@@ -299,7 +302,7 @@ impl Default for Params {
                 scale: DisagreementScale::Auto,
                 cutoff: 4.685,
             },
-            registration: RegistrationMode::Off,
+            registration: RegistrationMode::Auto,
         }
     }
 }

@@ -131,6 +131,20 @@ pub struct RegistrationReport {
     pub scans: Vec<ScanCorrection>,
     /// The options used.
     pub options: RegistrationOptions,
+    /// With `auto`: each model tried, with its median overlap distance after and whether it
+    /// passed the acceptance test; `mode` is the one chosen.
+    pub tried: Vec<Candidate>,
+}
+
+/// One model tried by `registration: auto`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Candidate {
+    /// `rigid` or `warp`.
+    pub mode: RegistrationMode,
+    /// Median overlap distance after, world units.
+    pub residual_after: Option<f64>,
+    /// Whether it passed the acceptance test.
+    pub applied: bool,
 }
 
 /// Per-scan fixed geometry of the error model.
@@ -299,6 +313,7 @@ pub fn register(
         residual_before: None,
         residual_after: None,
         applied: false,
+        tried: Vec::new(),
         scans: vec![
             ScanCorrection {
                 rms_move: 0.0,
@@ -314,6 +329,33 @@ pub fn register(
     };
     if mode == RegistrationMode::Off || n_scans < 2 {
         return (cur, report);
+    }
+    if mode == RegistrationMode::Auto {
+        let (rigid_points, rigid_report) = register(scans, RegistrationMode::Rigid, opts);
+        let (warp_points, warp_report) = register(scans, RegistrationMode::Warp, opts);
+        let tried = [&rigid_report, &warp_report]
+            .iter()
+            .map(|r| Candidate {
+                mode: r.mode,
+                residual_after: r.residual_after,
+                applied: r.applied,
+            })
+            .collect();
+        let score = |r: &RegistrationReport| {
+            if r.applied {
+                r.residual_after.unwrap_or(f64::INFINITY)
+            } else {
+                f64::INFINITY
+            }
+        };
+        // Ties and no winner: the warp report (its moves are what it would have done).
+        let (points, mut chosen) = if score(&rigid_report) < score(&warp_report) {
+            (rigid_points, rigid_report)
+        } else {
+            (warp_points, warp_report)
+        };
+        chosen.tried = tried;
+        return (points, chosen);
     }
     let models: Vec<Model> = scans.par_iter().map(|s| Model::new(s, mode)).collect();
     let mut total = vec![[0.0; TERMS]; n_scans];
@@ -689,6 +731,53 @@ mod tests {
         );
         let _ = clean;
         assert!(rep.scans[0].rms_move > 0.01 && rep.applied, "{rep:?}");
+    }
+
+    /// `auto` takes the model that explains the overlaps better: rigid for a rigidly moved scan.
+    #[test]
+    fn auto_picks_the_model_that_explains_the_overlaps() {
+        // A wavy surface, so that a sideways shift is no smooth depth bias.
+        let wavy = |seed: u64| -> Vec<[f64; 3]> {
+            let mut rng = Rng::new(seed);
+            surface(seed, 0.0, 50)
+                .into_iter()
+                .map(|p| {
+                    let z = 0.1 * (3.0 * p[0]).sin() + 0.1 * (2.0 * p[1]).cos();
+                    [p[0], p[1], z + 0.001 * rng.normal()]
+                })
+                .collect()
+        };
+        let mut scans: Vec<Vec<[f64; 3]>> = (0..4).map(wavy).collect();
+        for p in &mut scans[0] {
+            *p = [p[0] + 0.03, p[1], p[2]];
+        }
+        let geo: Vec<ScanGeometry> = scans.iter().map(|p| geometry(p)).collect();
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::Auto,
+            &RegistrationOptions::default(),
+        );
+        assert_eq!(rep.mode, RegistrationMode::Rigid, "{rep:?}");
+        assert!(rep.applied && rep.tried.len() == 2, "{rep:?}");
+        let (rigid, _) = register(
+            &geo,
+            RegistrationMode::Rigid,
+            &RegistrationOptions::default(),
+        );
+        assert_eq!(out, rigid);
+        // Noise alone: neither is applied and the points stay.
+        let quiet: Vec<Vec<[f64; 3]>> = (0..3).map(|s| surface(s, 0.002, 40)).collect();
+        let geo: Vec<ScanGeometry> = quiet.iter().map(|p| geometry(p)).collect();
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::Auto,
+            &RegistrationOptions::default(),
+        );
+        assert!(
+            !rep.applied && rep.tried.iter().all(|c| !c.applied),
+            "{rep:?}"
+        );
+        assert_eq!(out, quiet);
     }
 
     #[test]

@@ -1964,6 +1964,7 @@ fn read_registration(cx: &mut Checker, node: &Node, path: &str) -> Option<Regist
             ("rigid", RegistrationMode::Rigid),
             ("warp", RegistrationMode::Warp),
             ("rigid_warp", RegistrationMode::RigidWarp),
+            ("auto", RegistrationMode::Auto),
         ],
     )
 }
