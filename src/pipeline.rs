@@ -1720,6 +1720,8 @@ mod weight_tests {
         params.noise_sigma = NoiseSigma::Given(0.002);
         params.flow.iterations = 1;
         params.flow.fidelity = 0.0;
+        // The fusion's weights, not the registration (which would move b onto a).
+        params.registration = crate::params::RegistrationMode::Off;
         let scans = [
             ScanInput {
                 name: "a",
@@ -1808,7 +1810,10 @@ mod weight_tests {
             noisy_plane(0.0, sigma, 1),
             noisy_plane(8.0 * sigma, sigma, 2),
         ];
-        let (h, out) = fused_heights(&planes, &fusion_params(sigma));
+        // The fusion alone (registration would remove the offset before the flow; below).
+        let mut fusion_only = fusion_params(sigma);
+        fusion_only.registration = crate::params::RegistrationMode::Off;
+        let (h, out) = fused_heights(&planes, &fusion_only);
         let mid = 4.0 * sigma;
         assert!(
             (h[0] - h[1]).abs() < sigma && (h[0] - mid).abs() < sigma && (h[1] - mid).abs() < sigma,
@@ -1821,10 +1826,17 @@ mod weight_tests {
             out.report.disagreement
         );
         // The first discretisation's 3σ guard keeps them apart.
-        let mut guarded = fusion_params(sigma);
+        let mut guarded = fusion_only;
         guarded.fusion.mode = FusionMode::Guarded;
         let (g, _) = fused_heights(&planes, &guarded);
         assert!((g[1] - g[0]).abs() > 6.0 * sigma, "guarded: {g:?}");
+        // The defaults (registration auto) bring them together as well.
+        let (d, out) = fused_heights(&planes, &fusion_params(sigma));
+        assert!(
+            (d[0] - d[1]).abs() < sigma && (d[0] - mid).abs() < sigma,
+            "defaults: {d:?}, {:?}",
+            out.report.registration
+        );
     }
 
     /// Issue 17: one scan 20σ off among five does not drag the other four.

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::flow::registration::RegistrationReport;
 use crate::job::{InterScanChange, JobReport};
+use crate::params::RegistrationMode;
 
 /// Outcome of one job.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -182,6 +184,18 @@ impl RunReport {
                             );
                         }
                     }
+                    if let Some(line) = registration_line(d.registration.as_ref()) {
+                        let _ = writeln!(s, "  {line}");
+                    }
+                    if d.fusion_scale > 0.0 {
+                        let _ = writeln!(
+                            s,
+                            "  fusion: robust on {:.4e} = max(σ, disagreement {:.4e}, {:.1} σ)",
+                            d.fusion_scale,
+                            d.disagreement,
+                            d.disagreement / d.sigma
+                        );
+                    }
                     let _ = writeln!(s, "  {}", inter_scan_line(&r.inter_scan, r.inter_scan_s));
                     for o in &r.outputs {
                         let _ = writeln!(s, "  wrote {}", o.display());
@@ -240,6 +254,51 @@ impl RunReport {
         let _ = writeln!(s);
         s
     }
+}
+
+/// What `registration` did, in one line (none without a registration).
+fn registration_line(r: Option<&RegistrationReport>) -> Option<String> {
+    let r = r?;
+    let (Some(before), Some(after)) = (r.residual_before, r.residual_after) else {
+        return Some("registration: no scan pair overlaps; poses kept".to_string());
+    };
+    let mode = |m: RegistrationMode| match m {
+        RegistrationMode::Rigid => "rigid",
+        RegistrationMode::Warp => "warp",
+        RegistrationMode::RigidWarp => "rigid_warp",
+        RegistrationMode::Auto => "auto",
+        RegistrationMode::Off => "off",
+    };
+    let tried = if r.tried.is_empty() {
+        String::new()
+    } else {
+        let parts: Vec<String> = r
+            .tried
+            .iter()
+            .map(|c| {
+                format!(
+                    "{} → {}",
+                    mode(c.mode),
+                    c.residual_after.map_or("—".into(), |v| format!("{v:.4e}"))
+                )
+            })
+            .collect();
+        format!(" (tried {})", parts.join(", "))
+    };
+    let moved = r.scans.iter().map(|c| c.rms_move).fold(0.0, f64::max);
+    Some(if r.applied {
+        format!(
+            "registration: {} applied, overlap distance {before:.4e} → {after:.4e} ({:.3}), largest RMS move of a scan {moved:.4e}{tried}",
+            mode(r.mode),
+            after / before
+        )
+    } else {
+        format!(
+            "registration: poses kept — the best model lowers the overlap distance only {before:.4e} → {after:.4e} ({:.3} > {}){tried}",
+            after / before,
+            r.options.accept_ratio
+        )
+    })
 }
 
 /// `inter-scan residual X → Y (ratio)`, world units (docs/metrics.md).

@@ -375,7 +375,7 @@ pub fn register(
             }
             break;
         }
-        let Some(x) = solve(&obs, n_scans, opts) else {
+        let Some(x) = solve(&obs, n_scans, opts, &total, round == 0) else {
             break;
         };
         // Apply the increment (rigid: linearised about the current positions).
@@ -505,7 +505,20 @@ fn median_abs(values: impl Iterator<Item = f64>) -> Option<f64> {
 }
 
 /// Robust weighted least squares for all scans' parameters with the zero-sum gauge.
-fn solve(obs: &[Observation], n_scans: usize, opts: &RegistrationOptions) -> Option<Vec<f64>> {
+///
+/// The gauge: only differences between scans are observed, so a motion common to all scans
+/// is free. The first pass of the first round pins it by `Σ_c x_c = 0` (a stiff penalty);
+/// every later pass replaces that by a small L1 penalty on each scan's accumulated
+/// parameters (iteratively reweighted), which moves the free part to the median over the
+/// scans: one scan far off the others is moved onto them instead of dragging them by
+/// 1/n of its offset. `total` holds the parameters accumulated in earlier rounds.
+fn solve(
+    obs: &[Observation],
+    n_scans: usize,
+    opts: &RegistrationOptions,
+    total: &[[f64; TERMS]],
+    first_round: bool,
+) -> Option<Vec<f64>> {
     let dim = n_scans * TERMS;
     if obs.is_empty() {
         return None;
@@ -519,7 +532,7 @@ fn solve(obs: &[Observation], n_scans: usize, opts: &RegistrationOptions) -> Opt
         }
         o.r - pred
     };
-    for _ in 0..=opts.reweightings {
+    for pass in 0..=opts.reweightings {
         let res: Vec<f64> = obs.iter().map(|o| residual(o, &x)).collect();
         let scale = 1.4826 * median_abs(res.iter().copied())?;
         let reach = opts.cutoff * scale;
@@ -560,14 +573,30 @@ fn solve(obs: &[Observation], n_scans: usize, opts: &RegistrationOptions) -> Opt
         if !(trace > 0.0 && trace.is_finite()) {
             return None;
         }
-        // Gauge: Σ_c x_ck = 0, as a stiff penalty; a light ridge for terms no overlap sees.
-        let gauge = 1e3 * trace;
+        // A light ridge for terms no overlap sees; the gauge (see above).
         let ridge = 1e-6 * trace;
-        for k in 0..TERMS {
+        for i in 0..dim {
+            normal[(i, i)] += ridge;
+        }
+        if first_round && pass == 0 {
+            let gauge = 1e3 * trace;
+            for k in 0..TERMS {
+                for c in 0..n_scans {
+                    for d in 0..n_scans {
+                        normal[(c * TERMS + k, d * TERMS + k)] += gauge;
+                    }
+                }
+            }
+        } else {
+            // λ |x| as w x² with w = λ / (|x| + ε), about the accumulated parameters.
+            let lambda = 1e-5 * trace * scale.max(f64::MIN_POSITIVE);
+            let eps = 1e-3 * scale.max(f64::MIN_POSITIVE);
             for c in 0..n_scans {
-                normal[(c * TERMS + k, c * TERMS + k)] += ridge;
-                for d in 0..n_scans {
-                    normal[(c * TERMS + k, d * TERMS + k)] += gauge;
+                for k in 0..TERMS {
+                    let i = c * TERMS + k;
+                    let w = lambda / ((total[c][k] + x[i]).abs() + eps);
+                    normal[(i, i)] += w;
+                    rhs[i] -= w * total[c][k];
                 }
             }
         }
@@ -653,26 +682,40 @@ mod tests {
             RegistrationMode::Warp,
             &RegistrationOptions::default(),
         );
-        // Residual error after: the common bias plus noise; before: each scan's own bias.
+        // What stays free is a part common to all scans (the gauge); remove the common part
+        // of the error (its mean over the scans at each grid point: the grids match up to
+        // jitter and the fields are smooth) and compare what is left, scan by scan.
+        let error = |pts: &[Vec<[f64; 3]>]| -> Vec<Vec<f64>> {
+            (0..4)
+                .map(|s| {
+                    pts[s]
+                        .iter()
+                        .zip(&clean[s])
+                        .map(|(p, c)| p[2] - c[2])
+                        .collect()
+                })
+                .collect()
+        };
+        let spread = |e: &[Vec<f64>], s: usize| -> f64 {
+            let n = e[s].len();
+            let sum: f64 = (0..n)
+                .map(|i| {
+                    let common = (0..4).map(|t| e[t][i]).sum::<f64>() / 4.0;
+                    (e[s][i] - common).powi(2)
+                })
+                .sum();
+            (sum / n as f64).sqrt()
+        };
+        let (e_before, e_after) = (error(&noisy), error(&out));
         for s in 0..4 {
-            let (mut before, mut after) = (0.0, 0.0);
-            for ((c, n), o) in clean[s].iter().zip(&noisy[s]).zip(&out[s]) {
-                let common: f64 = legendre(c[0], c[1])
-                    .iter()
-                    .zip(&mean)
-                    .map(|(a, b)| a * b)
-                    .sum();
-                before += (n[2] - c[2] - common).powi(2);
-                after += (o[2] - c[2] - common).powi(2);
-            }
-            let n = clean[s].len() as f64;
-            let (before, after) = ((before / n).sqrt(), (after / n).sqrt());
+            let (before, after) = (spread(&e_before, s), spread(&e_after, s));
             assert!(
                 after < 0.15 * before + 1.2 * sigma,
                 "scan {s}: {before} → {after}"
             );
             assert!(after < 1.3 * sigma, "scan {s}: {after} vs σ {sigma}");
         }
+        let _ = mean;
         assert!(
             rep.residual_after.unwrap() < 0.3 * rep.residual_before.unwrap(),
             "{rep:?}"
