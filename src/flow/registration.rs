@@ -79,6 +79,9 @@ pub struct RegistrationOptions {
     /// this fraction of what it was; otherwise the scans stay as given (a model that does
     /// not explain the disagreement only moves them). Default 0.8.
     pub accept_ratio: f64,
+    /// ... and when no scan's RMS move exceeds this many times the median overlap distance
+    /// before. Default 4 (the 12-view synthetic warp and mis-registration sets: 1.4–2.2).
+    pub max_move: f64,
 }
 
 impl Default for RegistrationOptions {
@@ -91,6 +94,7 @@ impl Default for RegistrationOptions {
             reweightings: 3,
             cutoff: 4.685,
             accept_ratio: 0.8,
+            max_move: 4.0,
         }
     }
 }
@@ -409,8 +413,13 @@ pub fn register(
             sc.translation = [total[c][3], total[c][4], total[c][5]];
         }
     }
+    // Applied when it explains the disagreement: the overlap distance falls enough, and no
+    // scan moves by more than a few times the disagreement it removes (a direction the
+    // overlaps barely see — a depth bias along a ray grazing the surface — can take large
+    // values for a small gain; such a solution is not believed).
+    let largest_move = report.scans.iter().map(|c| c.rms_move).fold(0.0, f64::max);
     report.applied = match (report.residual_before, report.residual_after) {
-        (Some(b), Some(a)) => a <= opts.accept_ratio * b,
+        (Some(b), Some(a)) => a <= opts.accept_ratio * b && largest_move <= opts.max_move * b,
         _ => false,
     };
     if !report.applied {

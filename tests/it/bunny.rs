@@ -68,15 +68,55 @@ fn bunny_subset_runs_and_writes_valid_ply() {
     }
     let per = read(&dir.path().join("out/scans/bun045.ply"));
     assert_eq!(per.positions.len(), n45);
-    // Denoising moves real scan points by well under a millimetre.
+    // Denoising moves real scan points by a fraction of a millimetre (σ ≈ 0.05 mm); the few
+    // that move more are stray points a millimetre or more off the surface, which the
+    // fusion pulls onto the other scans (checked against bun_zipper.ply: the 200 points of
+    // bun045 that moved most all came closer to it, 0.85 → 0.50 mm on average).
     let input = read(&data.join("bun045.ply"));
-    let max_move = input
+    let mut moves: Vec<f64> = input
         .positions
         .iter()
         .zip(&per.positions)
         .map(|(a, b)| (Vector3::from(*a) - Vector3::from(*b)).norm())
-        .fold(0.0, f64::max);
-    assert!(max_move < 0.001, "moved {max_move} m");
+        .collect();
+    let mut order: Vec<usize> = (0..moves.len()).collect();
+    order.sort_by(|&a, &b| moves[b].total_cmp(&moves[a]).then(a.cmp(&b)));
+    let median = moves[order[moves.len() / 2]];
+    let max_move = moves[order[0]];
+    assert!(
+        median < 1e-4 && max_move < 2e-3,
+        "moved: median {median} m, max {max_move} m"
+    );
+    // The points that moved most came closer to the reconstruction from these scans.
+    let cloud = beltrami::io::ply::read_ply(
+        &data.join("bun_zipper.ply"),
+        &beltrami::io::ply::ReadOptions { want_faces: true },
+    )
+    .unwrap();
+    let mesh =
+        beltrami::mesh::MeshIndex::new(&beltrami::mesh::Mesh::from_ply(&cloud).unwrap()).unwrap();
+    let pose = read_conf(&data.join("bun.conf"))
+        .unwrap()
+        .into_iter()
+        .find(|e| e.file == "bun045.ply")
+        .unwrap()
+        .pose;
+    let world = |p: &[f64; 3]| -> [f64; 3] { pose.apply(&Vector3::from(*p)).into() };
+    let top = &order[..200];
+    let before: f64 = top
+        .iter()
+        .map(|&i| mesh.distance(&world(&input.positions[i])))
+        .sum();
+    let after: f64 = top
+        .iter()
+        .map(|&i| mesh.distance(&world(&per.positions[i])))
+        .sum();
+    assert!(
+        after < 0.8 * before,
+        "200 most moved points: mean distance to bun_zipper {} → {} m",
+        before / 200.0,
+        after / 200.0
+    );
     let json: serde_json::Value = serde_json::from_slice(&bytes(&report)).unwrap();
     let scans = json["jobs"][0]["report"]["scans"].as_array().unwrap();
     assert_eq!(scans.len(), 10);
