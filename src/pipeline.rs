@@ -243,15 +243,7 @@ fn setup(
 
     observer.phase("building k-d trees");
     let clock = Instant::now();
-    let indexes: Vec<ScanIndex> = scans
-        .par_iter()
-        .map(|s| {
-            ScanIndex::build(s.points).map_err(|source| PipelineError::Index {
-                scan: s.name.to_string(),
-                source,
-            })
-        })
-        .collect::<Result<_, _>>()?;
+    let indexes = build_indexes(scans)?;
     timings.trees_s = clock.elapsed().as_secs_f64();
     go_on(observer)?;
 
@@ -285,28 +277,34 @@ fn setup(
     // Refinement of the scans against each other: the rest of the job sees the corrected
     // points (the trees are rebuilt on them).
     let clock = Instant::now();
-    let (registered, registration) =
-        if params.registration != RegistrationMode::Off && scans.len() > 1 {
-            observer.phase("registering the scans against each other");
-            let geometry: Vec<ScanGeometry> = scans
-                .iter()
-                .zip(&line_of_sight)
-                .map(|(s, &los)| ScanGeometry {
-                    points: s.points,
-                    sensor: s.sensor,
-                    rotation: s.rotation,
-                    perspective: los,
-                })
-                .collect();
-            let (points, report) = registration::register(
-                &geometry,
-                params.registration,
-                &RegistrationOptions::default(),
-            );
-            (Some(points), Some(report))
-        } else {
-            (None, None)
-        };
+    // `auto` is part of denoising: with `iterations: 0` (normals only) the points stay as
+    // read; an explicit `rigid`/`warp` still refines them (a registration-only run).
+    let register = match params.registration {
+        RegistrationMode::Off => false,
+        RegistrationMode::Auto => params.flow.iterations > 0,
+        _ => true,
+    };
+    let (registered, registration) = if register && scans.len() > 1 {
+        observer.phase("registering the scans against each other");
+        let geometry: Vec<ScanGeometry> = scans
+            .iter()
+            .zip(&line_of_sight)
+            .map(|(s, &los)| ScanGeometry {
+                points: s.points,
+                sensor: s.sensor,
+                rotation: s.rotation,
+                perspective: los,
+            })
+            .collect();
+        let (points, report) = registration::register(
+            &geometry,
+            params.registration,
+            &RegistrationOptions::default(),
+        );
+        (Some(points), Some(report))
+    } else {
+        (None, None)
+    };
     let registered_inputs: Vec<ScanInput<'_>>;
     let mut indexes = indexes;
     let scans: &[ScanInput<'_>] = match &registered {
@@ -317,15 +315,7 @@ fn setup(
                 .map(|(s, p)| ScanInput { points: p, ..*s })
                 .collect();
             go_on(observer)?;
-            indexes = registered_inputs
-                .par_iter()
-                .map(|s| {
-                    ScanIndex::build(s.points).map_err(|source| PipelineError::Index {
-                        scan: s.name.to_string(),
-                        source,
-                    })
-                })
-                .collect::<Result<_, _>>()?;
+            indexes = build_indexes(&registered_inputs)?;
             &registered_inputs
         }
         None => scans,
@@ -390,6 +380,19 @@ fn setup(
         lists,
         timings,
     })
+}
+
+/// One k-d tree per scan, in parallel.
+fn build_indexes(scans: &[ScanInput<'_>]) -> Result<Vec<ScanIndex>, PipelineError> {
+    scans
+        .par_iter()
+        .map(|s| {
+            ScanIndex::build(s.points).map_err(|source| PipelineError::Index {
+                scan: s.name.to_string(),
+                source,
+            })
+        })
+        .collect()
 }
 
 /// Denoises the `targets` (indices into `scans`) with every scan as a channel.

@@ -79,9 +79,11 @@ pub struct RegistrationOptions {
     /// this fraction of what it was; otherwise the scans stay as given (a model that does
     /// not explain the disagreement only moves them). Default 0.8.
     pub accept_ratio: f64,
-    /// ... and when no scan's RMS move exceeds this many times the median overlap distance
-    /// before. Default 4 (the 12-view synthetic warp and mis-registration sets: 1.4–2.2).
-    pub max_move: f64,
+    /// Weight of the penalty on each scan's mean squared displacement, relative to one
+    /// overlap observation: a direction the overlaps barely see (a depth bias along rays
+    /// that graze the surface, where `n · d ≈ 0`) would otherwise take large values for a
+    /// small gain. Default 0.01 (a direction seen with |n · J| = 1 is shrunk by about 1 %).
+    pub move_penalty: f64,
 }
 
 impl Default for RegistrationOptions {
@@ -94,7 +96,7 @@ impl Default for RegistrationOptions {
             reweightings: 3,
             cutoff: 4.685,
             accept_ratio: 0.8,
-            max_move: 4.0,
+            move_penalty: 0.01,
         }
     }
 }
@@ -362,6 +364,12 @@ pub fn register(
         return (points, chosen);
     }
     let models: Vec<Model> = scans.par_iter().map(|s| Model::new(s, mode)).collect();
+    // Per scan: the mean over its points of J_iᵀ J_i (the move penalty's matrix).
+    let moves: Vec<[[f64; TERMS]; TERMS]> = scans
+        .par_iter()
+        .zip(&models)
+        .map(|(s, m)| move_gram(s.points, m, mode, opts.samples))
+        .collect();
     let mut total = vec![[0.0; TERMS]; n_scans];
     for round in 0..=opts.rounds {
         let obs = observations(&cur, &models, mode, opts);
@@ -379,7 +387,7 @@ pub fn register(
             }
             break;
         }
-        let Some(x) = solve(&obs, n_scans, opts, &total, round == 0) else {
+        let Some(x) = solve(&obs, n_scans, opts, &total, &moves, round == 0) else {
             break;
         };
         // Apply the increment (rigid: linearised about the current positions).
@@ -413,13 +421,8 @@ pub fn register(
             sc.translation = [total[c][3], total[c][4], total[c][5]];
         }
     }
-    // Applied when it explains the disagreement: the overlap distance falls enough, and no
-    // scan moves by more than a few times the disagreement it removes (a direction the
-    // overlaps barely see — a depth bias along a ray grazing the surface — can take large
-    // values for a small gain; such a solution is not believed).
-    let largest_move = report.scans.iter().map(|c| c.rms_move).fold(0.0, f64::max);
     report.applied = match (report.residual_before, report.residual_after) {
-        (Some(b), Some(a)) => a <= opts.accept_ratio * b && largest_move <= opts.max_move * b,
+        (Some(b), Some(a)) => a <= opts.accept_ratio * b,
         _ => false,
     };
     if !report.applied {
@@ -499,6 +502,41 @@ fn observations(
         .collect()
 }
 
+/// The mean over (up to `samples` strided) points of `J_iᵀ J_i`, the Gram matrix of the
+/// displacements the parameters cause, for the move penalty.
+fn move_gram(
+    points: &[[f64; 3]],
+    model: &Model,
+    mode: RegistrationMode,
+    samples: usize,
+) -> [[f64; TERMS]; TERMS] {
+    let mut g = [[0.0; TERMS]; TERMS];
+    let step = points.len().div_ceil(samples.max(1)).max(1);
+    let mut n = 0usize;
+    let mut unit = [0.0; TERMS];
+    for i in (0..points.len()).step_by(step) {
+        let p = Vector3::from(points[i]);
+        let mut d = [Vector3::zeros(); TERMS];
+        for (k, dk) in d.iter_mut().enumerate() {
+            unit[k] = 1.0;
+            *dk = model.displacement(mode, i, &p, &unit);
+            unit[k] = 0.0;
+        }
+        for k in 0..TERMS {
+            for l in 0..TERMS {
+                g[k][l] += d[k].dot(&d[l]);
+            }
+        }
+        n += 1;
+    }
+    for row in &mut g {
+        for v in row.iter_mut() {
+            *v /= n.max(1) as f64;
+        }
+    }
+    g
+}
+
 fn median_abs(values: impl Iterator<Item = f64>) -> Option<f64> {
     let mut v: Vec<f64> = values.map(f64::abs).collect();
     if v.is_empty() {
@@ -526,6 +564,7 @@ fn solve(
     n_scans: usize,
     opts: &RegistrationOptions,
     total: &[[f64; TERMS]],
+    moves: &[[[f64; TERMS]; TERMS]],
     first_round: bool,
 ) -> Option<Vec<f64>> {
     let dim = n_scans * TERMS;
@@ -586,6 +625,26 @@ fn solve(
         let ridge = 1e-6 * trace;
         for i in 0..dim {
             normal[(i, i)] += ridge;
+        }
+        // The move penalty μ · n_c · |J (total + x)|² per scan, n_c its weighted observations.
+        let mut seen = vec![0.0; n_scans];
+        for (o, &e) in obs.iter().zip(&res) {
+            let u = if reach > 0.0 { e / reach } else { 0.0 };
+            if u.abs() < 1.0 {
+                let w = (1.0 - u * u).powi(2);
+                seen[o.a as usize] += w;
+                seen[o.b as usize] += w;
+            }
+        }
+        for c in 0..n_scans {
+            let mu = opts.move_penalty * seen[c];
+            for k in 0..TERMS {
+                for l in 0..TERMS {
+                    let m = mu * moves[c][k][l];
+                    normal[(c * TERMS + k, c * TERMS + l)] += m;
+                    rhs[c * TERMS + k] -= m * total[c][l];
+                }
+            }
         }
         if first_round && pass == 0 {
             let gauge = 1e3 * trace;

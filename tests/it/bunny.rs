@@ -73,7 +73,7 @@ fn bunny_subset_runs_and_writes_valid_ply() {
     // fusion pulls onto the other scans (checked against bun_zipper.ply: the 200 points of
     // bun045 that moved most all came closer to it, 0.85 → 0.50 mm on average).
     let input = read(&data.join("bun045.ply"));
-    let mut moves: Vec<f64> = input
+    let moves: Vec<f64> = input
         .positions
         .iter()
         .zip(&per.positions)
