@@ -659,12 +659,12 @@ fn solve(
             // λ |x| as w x² with w = λ / (|x| + ε), about the accumulated parameters.
             let lambda = 1e-5 * trace * scale.max(f64::MIN_POSITIVE);
             let eps = 1e-3 * scale.max(f64::MIN_POSITIVE);
-            for c in 0..n_scans {
-                for k in 0..TERMS {
+            for (c, tc) in total.iter().enumerate() {
+                for (k, &t) in tc.iter().enumerate() {
                     let i = c * TERMS + k;
-                    let w = lambda / ((total[c][k] + x[i]).abs() + eps);
+                    let w = lambda / ((t + x[i]).abs() + eps);
                     normal[(i, i)] += w;
-                    rhs[i] -= w * total[c][k];
+                    rhs[i] -= w * t;
                 }
             }
         }
