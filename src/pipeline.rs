@@ -154,6 +154,9 @@ pub struct DenoiseReport {
     pub sigma: f64,
     /// Whether σ was estimated (`auto`).
     pub sigma_estimated: bool,
+    /// `auto` measured no noise (σ below a millionth of the job's extent): the points were
+    /// passed through unchanged, only the normals estimated.
+    pub noiseless: bool,
     /// The scans' disagreement (`fusion.scale`; measured with `auto`), world units; 0 with
     /// `guarded` fusion or a single scan.
     pub disagreement: f64,
@@ -208,6 +211,7 @@ fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
 /// Everything fixed for a job before the iterations: trees, σ, scales, lists.
 struct Setup {
     sigma: f64,
+    noiseless: bool,
     disagreement: f64,
     registration: Option<RegistrationReport>,
     sigma_per_scan: Vec<Option<f64>>,
@@ -256,6 +260,11 @@ fn setup(
             (sigma, per_scan, Some(single))
         }
     };
+    // Noiseless input (a CAD model's exact vertices): σ auto below a millionth of the job's
+    // extent (float rounding is 6e-8 of it) is no noise the data can show; the points pass
+    // through unchanged, with normals (`DenoiseReport::noiseless`).
+    let noiseless =
+        matches!(params.noise_sigma, NoiseSigma::Auto) && sigma <= NOISELESS_EXTENT * extent(scans);
     // The single-view test comes with the σ estimate; with σ given it is run only where
     // `auto` needs it.
     let line_of_sight = scans
@@ -281,8 +290,8 @@ fn setup(
     // read; an explicit `rigid`/`warp` still refines them (a registration-only run).
     let register = match params.registration {
         RegistrationMode::Off => false,
-        RegistrationMode::Auto => params.flow.iterations > 0,
-        _ => true,
+        RegistrationMode::Auto => params.flow.iterations > 0 && !noiseless,
+        _ => !noiseless,
     };
     let (registered, registration) = if register && scans.len() > 1 {
         observer.phase("registering the scans against each other");
@@ -369,6 +378,7 @@ fn setup(
     go_on(observer)?;
     Ok(Setup {
         sigma,
+        noiseless,
         disagreement,
         registration,
         sigma_per_scan,
@@ -404,6 +414,7 @@ pub fn denoise(
 ) -> Result<Outcome, PipelineError> {
     let Setup {
         sigma,
+        noiseless,
         disagreement,
         registration,
         sigma_per_scan,
@@ -418,9 +429,14 @@ pub fn denoise(
 
     observer.phase("iterating");
     let clock = Instant::now();
+    // Noiseless: one frame pass for the normals, no move.
+    let mut flow_params = *params;
+    if noiseless {
+        flow_params.flow.iterations = 0;
+    }
     let flow = Flow::new(
         scans,
-        params,
+        &flow_params,
         &scales,
         sigma,
         &sigma_per_scan,
@@ -474,6 +490,7 @@ pub fn denoise(
         report: DenoiseReport {
             sigma,
             sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
+            noiseless,
             disagreement,
             fusion_scale,
             registration,
@@ -509,6 +526,22 @@ fn measure_disagreement(scans: &[ScanInput<'_>]) -> f64 {
     } else {
         0.5 * (medians[n / 2 - 1] + medians[n / 2])
     }
+}
+
+/// σ auto at or below this fraction of the job's extent counts as no noise.
+const NOISELESS_EXTENT: f64 = 1e-6;
+
+/// The diagonal of the axis-aligned bounding box of all scans' points.
+fn extent(scans: &[ScanInput<'_>]) -> f64 {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in scans.iter().flat_map(|s| s.points) {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    Vector3::from([0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0))).norm()
 }
 
 /// Points sampled per scan for the σ estimate.
@@ -591,7 +624,7 @@ fn estimate_sigma(
         per_scan.push(noise::sigma_of(&mut kept));
     }
     let sigma = noise::sigma_of(&mut pooled)
-        .filter(|s| *s > 0.0 && s.is_finite())
+        .filter(|s| *s >= 0.0 && s.is_finite())
         .ok_or(PipelineError::SigmaEstimate)?;
     Ok((sigma, per_scan, single))
 }
@@ -834,7 +867,11 @@ impl Flow {
                     s.weight.unwrap_or_else(|| {
                         let sc = s.sigma.or(*est).unwrap_or(sigma);
                         // Relative to the job's σ, so equal noise gives weight 1.
-                        (sigma / sc).powi(2)
+                        if sc > 0.0 {
+                            (sigma / sc).powi(2)
+                        } else {
+                            1.0
+                        }
                     })
                 })
                 .collect(),
@@ -1803,6 +1840,37 @@ mod weight_tests {
         let mut params = Params::default();
         params.noise_sigma = NoiseSigma::Given(sigma);
         params
+    }
+
+    /// A noiseless input (a CAD model's exact vertices) gets σ ≈ 0 and passes through.
+    #[test]
+    fn noiseless_input_passes_through_unchanged() {
+        let mesh = crate::mesh::Mesh::cube(1.0, 30);
+        let points: Vec<[f64; 3]> = mesh.vertices.clone();
+        let mut params = Params::default();
+        params.noise_sigma = NoiseSigma::Auto;
+        let scans = [ScanInput {
+            name: "cad",
+            points: &points,
+            sensor: [3.0, 4.0, 5.0],
+            rotation: IDENTITY_ROTATION,
+            weight: None,
+            sigma: None,
+        }];
+        let out = denoise(&scans, &[0], &params, &Silent).unwrap();
+        assert!(out.report.noiseless, "σ = {}", out.report.sigma);
+        assert_eq!(out.positions[0], points);
+        assert!(out.report.iterations.is_empty());
+        // Normals of face-interior vertices are the face normals.
+        let k = points
+            .iter()
+            .position(|p| p[2] == 1.0 && p[0].abs() < 0.5 && p[1].abs() < 0.5)
+            .unwrap();
+        assert!(
+            out.normals[0][k][2].abs() > 0.999,
+            "{:?}",
+            out.normals[0][k]
+        );
     }
 
     /// Issue 17: two scans 8σ apart (more than their noise) are fused, not kept apart.

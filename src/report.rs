@@ -187,7 +187,14 @@ impl RunReport {
                     if let Some(line) = registration_line(d.registration.as_ref()) {
                         let _ = writeln!(s, "  {line}");
                     }
-                    if d.fusion_scale > 0.0 {
+                    if d.noiseless {
+                        let _ = writeln!(
+                            s,
+                            "  noiseless: σ auto measured {:.3e}, below a millionth of the job's extent; points passed through unchanged (normals estimated)",
+                            d.sigma
+                        );
+                    }
+                    if d.fusion_scale > 0.0 && d.sigma > 0.0 {
                         let _ = writeln!(
                             s,
                             "  fusion: robust on {:.4e} = max(σ, disagreement {:.4e}, {:.1} σ)",
