@@ -653,7 +653,8 @@ fn output_type(
     }
     let m = max_abs(positions);
     let r = f32_rounding(m);
-    if r > F32_MAX_ROUNDING_SIGMAS * sigma {
+    // σ = 0: a noiseless input passed through; there is no noise level to keep below.
+    if sigma > 0.0 && r > F32_MAX_ROUNDING_SIGMAS * sigma {
         notes.push(format!(
             "{what}: written with double coordinates although the input has float ones: float would round coordinates up to {m:.6e} by up to {r:.3e}, more than σ/100 ({:.3e})",
             sigma * F32_MAX_ROUNDING_SIGMAS
@@ -855,7 +856,7 @@ pub fn run_job_with(
     for (i, s) in scans.iter().enumerate() {
         if s.cloud.position_type == ScalarType::F32 {
             let r = f32_rounding(max_abs(&s.cloud.positions));
-            if r > F32_MAX_ROUNDING_SIGMAS * sigma {
+            if sigma > 0.0 && r > F32_MAX_ROUNDING_SIGMAS * sigma {
                 notes.push(format!(
                     "{}: scan {i} has float coordinates up to {:.6e}, stored to within {r:.3e}, coarser than σ/100 ({:.3e}); its input detail is limited by that",
                     s.path.display(),

@@ -4,6 +4,7 @@ mod bunny;
 mod cli;
 mod hardening;
 mod interscan;
+mod other_tools;
 mod parsers;
 mod quality;
 mod support;
