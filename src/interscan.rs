@@ -279,7 +279,7 @@ fn pair_residual(
 }
 
 /// Median of a non-empty list (the mean of the two middle values for an even count).
-fn median(v: &mut [f64]) -> f64 {
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_unstable_by(f64::total_cmp);
     let n = v.len();
     if n % 2 == 1 {

@@ -519,13 +519,7 @@ fn measure_disagreement(scans: &[ScanInput<'_>]) -> f64 {
     if medians.is_empty() {
         return 0.0;
     }
-    medians.sort_by(f64::total_cmp);
-    let n = medians.len();
-    if n % 2 == 1 {
-        medians[n / 2]
-    } else {
-        0.5 * (medians[n / 2 - 1] + medians[n / 2])
-    }
+    interscan::median(&mut medians)
 }
 
 /// σ auto at or below this fraction of the job's extent counts as no noise.
@@ -533,15 +527,21 @@ const NOISELESS_EXTENT: f64 = 1e-6;
 
 /// The diagonal of the axis-aligned bounding box of all scans' points.
 fn extent(scans: &[ScanInput<'_>]) -> f64 {
+    let (lo, hi) = bounding_box(scans.iter().flat_map(|s| s.points));
+    Vector3::from([0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0))).norm()
+}
+
+/// Smallest and largest coordinate per axis (infinite for no points).
+fn bounding_box<'a>(points: impl IntoIterator<Item = &'a [f64; 3]>) -> ([f64; 3], [f64; 3]) {
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
-    for p in scans.iter().flat_map(|s| s.points) {
+    for p in points {
         for a in 0..3 {
             lo[a] = lo[a].min(p[a]);
             hi[a] = hi[a].max(p[a]);
         }
     }
-    Vector3::from([0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0))).norm()
+    (lo, hi)
 }
 
 /// Points sampled per scan for the σ estimate.
@@ -553,14 +553,7 @@ const SIGMA_SAMPLES_PER_SCAN: usize = 20_000;
 /// bunny scans: 0.36–0.54 diagonals), and so do scans taken from inside (a room); a sphere
 /// scanned from 3 radii passes (0.85), a sensor at 1 m from a 30 cm object easily.
 fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for p in points {
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
+    let (lo, hi) = bounding_box(points);
     let centre = Vector3::from([0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])));
     let diagonal = Vector3::from([0, 1, 2].map(|a| hi[a] - lo[a])).norm();
     (Vector3::from(sensor) - centre).norm() >= SENSOR_DISTANCE * diagonal

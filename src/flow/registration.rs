@@ -539,16 +539,7 @@ fn move_gram(
 
 fn median_abs(values: impl Iterator<Item = f64>) -> Option<f64> {
     let mut v: Vec<f64> = values.map(f64::abs).collect();
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
+    (!v.is_empty()).then(|| crate::interscan::median(&mut v))
 }
 
 /// Robust weighted least squares for all scans' parameters with the zero-sum gauge.
