@@ -204,18 +204,22 @@ pub struct InterScanChange {
     pub common_after: Option<f64>,
 }
 
-/// Measures [`InterScanChange`]: `positions[k]` are the outputs of target `targets[k]`.
+/// Measures [`InterScanChange`]: `positions[k]` are the outputs of target `targets[k]`;
+/// `before`, when given, is the measurement of the input already made (the pipeline's
+/// disagreement, `DenoiseReport::input_inter_scan`).
 pub fn inter_scan_change(
     scans: &[LoadedScan],
     targets: &[usize],
     positions: &[Vec<[f64; 3]>],
+    before: Option<InterScan>,
 ) -> InterScanChange {
-    let before: Vec<&[[f64; 3]]> = scans.iter().map(|s| s.world.as_slice()).collect();
-    let mut after = before.clone();
+    let before_points: Vec<&[[f64; 3]]> = scans.iter().map(|s| s.world.as_slice()).collect();
+    let mut after = before_points.clone();
     for (k, &t) in targets.iter().enumerate() {
         after[t] = &positions[k];
     }
-    let (before, after) = (inter_scan_residual(&before), inter_scan_residual(&after));
+    let before = before.unwrap_or_else(|| inter_scan_residual(&before_points));
+    let after = inter_scan_residual(&after);
     let common: Vec<(f64, f64)> = before
         .pairs
         .iter()
@@ -761,7 +765,7 @@ pub fn run_job_with(
         inner: observer,
         cancel: options.cancel,
     };
-    let outcome = match pipeline::denoise(&inputs, &spec.targets, &spec.params, &watch) {
+    let mut outcome = match pipeline::denoise(&inputs, &spec.targets, &spec.params, &watch) {
         Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
         other => other?,
     };
@@ -783,7 +787,12 @@ pub fn run_job_with(
 
     observer.phase("measuring inter-scan agreement");
     let clock = Instant::now();
-    let inter_scan = inter_scan_change(&scans, &spec.targets, &outcome.positions);
+    let inter_scan = inter_scan_change(
+        &scans,
+        &spec.targets,
+        &outcome.positions,
+        outcome.report.input_inter_scan.take(),
+    );
     let inter_scan_s = clock.elapsed().as_secs_f64();
 
     observer.phase("writing outputs");

@@ -21,7 +21,7 @@ use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, S
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::splat::splat_block;
-use crate::interscan;
+use crate::interscan::{self, InterScan};
 use crate::neighborhood::{IndexError, NeighborLists, Scales, ScanIndex};
 use crate::noise;
 use crate::normals::{
@@ -164,6 +164,10 @@ pub struct DenoiseReport {
     pub fusion_scale: f64,
     /// What `registration` did (absent with `off`).
     pub registration: Option<RegistrationReport>,
+    /// The inter-scan residual of the input scans, when the disagreement was measured on
+    /// them (no registration applied), so a caller need not measure it again.
+    #[serde(skip)]
+    pub input_inter_scan: Option<InterScan>,
     /// Per-scan σ estimates (only with `auto`).
     pub sigma_per_scan: Vec<Option<f64>>,
     /// Channel weights `ω_c` used in `consensus`.
@@ -211,6 +215,7 @@ fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
 /// Everything fixed for a job before the iterations: trees, σ, scales, lists.
 struct Setup {
     sigma: f64,
+    input_inter_scan: Option<InterScan>,
     noiseless: bool,
     disagreement: f64,
     registration: Option<RegistrationReport>,
@@ -334,15 +339,18 @@ fn setup(
 
     let quadric_consensus = params.flow.update == UpdateMode::Consensus
         && params.flow.consensus_heights == ConsensusHeights::Quadric;
-    let disagreement = match (params.fusion.mode, params.fusion.scale) {
-        (FusionMode::Guarded, _) => 0.0,
-        (FusionMode::Robust, DisagreementScale::Given(d)) => d,
+    let (disagreement, measured) = match (params.fusion.mode, params.fusion.scale) {
+        (FusionMode::Guarded, _) => (0.0, None),
+        (FusionMode::Robust, DisagreementScale::Given(d)) => (d, None),
         (FusionMode::Robust, DisagreementScale::Auto) if quadric_consensus && scans.len() > 1 => {
             observer.phase("measuring inter-scan disagreement");
-            measure_disagreement(scans)
+            let (d, r) = measure_disagreement(scans);
+            (d, Some(r))
         }
-        (FusionMode::Robust, DisagreementScale::Auto) => 0.0,
+        (FusionMode::Robust, DisagreementScale::Auto) => (0.0, None),
     };
+    // Measured on the input itself unless a registration moved the points.
+    let input_inter_scan = measured.filter(|_| !registration.as_ref().is_some_and(|r| r.applied));
     go_on(observer)?;
 
     observer.phase("neighbourhood scales");
@@ -378,6 +386,7 @@ fn setup(
     go_on(observer)?;
     Ok(Setup {
         sigma,
+        input_inter_scan,
         noiseless,
         disagreement,
         registration,
@@ -414,6 +423,7 @@ pub fn denoise(
 ) -> Result<Outcome, PipelineError> {
     let Setup {
         sigma,
+        input_inter_scan,
         noiseless,
         disagreement,
         registration,
@@ -494,6 +504,7 @@ pub fn denoise(
             disagreement,
             fusion_scale,
             registration,
+            input_inter_scan,
             weights: flow_weights,
             line_of_sight,
             sigma_per_scan,
@@ -512,14 +523,17 @@ pub fn denoise(
 /// median distance from one scan's points to the other's local plane
 /// ([`crate::interscan`]); 0 when no pair overlaps. The median over pairs, so that one scan
 /// far off the others (a few of the pairs) does not set the scale that refuses it.
-fn measure_disagreement(scans: &[ScanInput<'_>]) -> f64 {
+/// Returns it with the measurement it comes from.
+fn measure_disagreement(scans: &[ScanInput<'_>]) -> (f64, InterScan) {
     let points: Vec<&[[f64; 3]]> = scans.iter().map(|s| s.points).collect();
     let r = interscan::inter_scan_residual(&points);
     let mut medians: Vec<f64> = r.pairs.iter().filter_map(|p| p.median).collect();
-    if medians.is_empty() {
-        return 0.0;
-    }
-    interscan::median(&mut medians)
+    let d = if medians.is_empty() {
+        0.0
+    } else {
+        interscan::median(&mut medians)
+    };
+    (d, r)
 }
 
 /// σ auto at or below this fraction of the job's extent counts as no noise.
