@@ -36,6 +36,7 @@ pub mod grid;
 pub mod interscan;
 pub mod io;
 pub mod job;
+pub mod lab;
 pub mod mesh;
 pub mod neighborhood;
 pub mod noise;

@@ -1,7 +1,8 @@
 //! Triangle meshes: built-in shapes with sharp features, PLY conversion, and exact distance / ray queries through a BVH (parry3d-f64).
 //!
 //! [`Mesh`] is a plain indexed triangle list. The built-in shapes ([`Mesh::sphere`],
-//! [`Mesh::torus`], [`Mesh::cube`], [`Mesh::cad_part`], by name [`Mesh::builtin`]) are
+//! [`Mesh::torus`], [`Mesh::cube`], [`Mesh::cad_part`], the thin shapes of
+//! [`crate::lab::shapes`], by name [`Mesh::builtin`]) are
 //! closed (every edge is shared by exactly two triangles) and consistently oriented with
 //! counter-clockwise triangles seen from outside, so their signed volume is positive.
 //!
@@ -522,19 +523,22 @@ impl Mesh {
 
     /// A built-in shape by name, centred at the origin: `"sphere"` (radius 1, 5120
     /// triangles), `"torus"` (radii 1 and 0.35, 4096 triangles), `"cube"` (half-size 0.6,
-    /// 3072 triangles), `"cad"` ([`Mesh::cad_part`] of size 2). `None` for other names.
+    /// 3072 triangles), `"cad"` ([`Mesh::cad_part`] of size 2), and the shapes with thin
+    /// parts of [`crate::lab::shapes`] (bounding radius 1): `"tube"` (wall 4 % of the
+    /// radius), `"chair"` (legs 5 %), `"plate"` (4 % thick). `None` for other names.
     pub fn builtin(name: &str) -> Option<Mesh> {
         match name {
             "sphere" => Some(Mesh::sphere(1.0, 4)),
             "torus" => Some(Mesh::torus(1.0, 0.35, 64, 32)),
             "cube" => Some(Mesh::cube(0.6, 16)),
             "cad" => Some(Mesh::cad_part(2.0)),
-            _ => None,
+            _ => crate::lab::shapes::thin_shape(name),
         }
     }
 
     /// Names accepted by [`Mesh::builtin`].
-    pub const BUILTIN_NAMES: [&'static str; 4] = ["sphere", "torus", "cube", "cad"];
+    pub const BUILTIN_NAMES: [&'static str; 7] =
+        ["sphere", "torus", "cube", "cad", "tube", "chair", "plate"];
 
     /// Axis-aligned bounding box `(min, max)` of the vertices (infinite values when empty).
     pub fn bounding_box(&self) -> ([f64; 3], [f64; 3]) {

@@ -8,23 +8,47 @@ use anyhow::{bail, Context, Result};
 use clap::builder::PossibleValuesParser;
 
 use beltrami::io::ply::{read_ply, ReadOptions};
+use beltrami::lab::cloud::{generate_cloud, CloudSpec, Sampling};
 use beltrami::mesh::Mesh;
 use beltrami::synth::{generate, Sigma, SynthSpec, Views, DEFAULT_TURNTABLE_ELEVATIONS_DEG};
 
-/// Simulate registered range scans of a mesh, with known ground truth.
+/// Simulate registered range scans of a mesh, with known ground truth; or, with
+/// --unstructured, one unstructured cloud sampled from it.
 ///
 /// Writes scans/<name>.ply (noisy, sensor frame), clean/<name>.ply, clean_world.ply,
 /// gt.ply, set.yaml (run it with `beltrami run DIR/set.yaml`) and meta.json into DIR.
+/// With --unstructured: cloud.ply (noisy), clean.ply, gt.ply, set.yaml and meta.json.
 /// The same arguments and seed give byte-identical files.
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("source").required(true).args(["shape", "mesh"])))]
 pub struct SynthArgs {
-    /// Built-in shape to scan.
+    /// Built-in shape to scan (tube, chair, plate: thin parts, 4–5 % of the radius).
     #[arg(long, value_name = "NAME", value_parser = PossibleValuesParser::new(Mesh::BUILTIN_NAMES))]
     pub shape: Option<String>,
     /// Triangle mesh PLY file to scan (needs a `face` element).
     #[arg(long, value_name = "FILE.ply")]
     pub mesh: Option<PathBuf>,
+    /// No scanner: one cloud of --points samples of the surface, `uniform` (over the area)
+    /// or `poisson` (Poisson disk, by sample elimination), with isotropic 3D Gaussian noise
+    /// of σ --noise per axis.
+    #[arg(
+        long,
+        value_name = "METHOD",
+        value_parser = PossibleValuesParser::new(["poisson", "uniform"]),
+        conflicts_with_all = [
+            "views", "turntable", "elevation", "distance", "rays", "fov", "range_exponent",
+            "grazing_exponent", "outliers", "misregister", "warp",
+        ]
+    )]
+    pub unstructured: Option<String>,
+    /// Points of the --unstructured cloud.
+    #[arg(
+        long,
+        value_name = "N",
+        requires = "unstructured",
+        default_value_t = 10_000
+    )]
+    pub points: usize,
     /// N sensors on one ring around the vertical (y) axis.
     #[arg(long, value_name = "N", conflicts_with = "turntable")]
     pub views: Option<usize>,
@@ -45,8 +69,8 @@ pub struct SynthArgs {
     /// Full field of view per side, degrees (default: just covers the bounding sphere).
     #[arg(long, value_name = "DEG")]
     pub fov: Option<f64>,
-    /// Depth noise σ along the rays: world units (0.002), or with a trailing % relative to
-    /// the bounding-sphere radius (1%).
+    /// Depth noise σ along the rays (with --unstructured: per axis): world units (0.002),
+    /// or with a trailing % relative to the bounding-sphere radius (1%).
     #[arg(long, value_name = "SIGMA|P%", default_value = "1%")]
     pub noise: String,
     /// Let σ grow with range: σ·(range / reference range)^A.
@@ -142,9 +166,65 @@ fn sig6(v: f64) -> String {
     format!("{v:.decimals$}")
 }
 
+/// `beltrami synth --unstructured`: one cloud, no scanner.
+fn run_unstructured(args: &SynthArgs, method: &str, start: Instant) -> Result<i32> {
+    let (mesh, mesh_name) = load_mesh(args)?;
+    let (_, radius) = mesh.bounding_sphere();
+    let sampling = Sampling::from_name(method)
+        .with_context(|| format!("--unstructured: '{method}' is not poisson or uniform"))?;
+    let sigma = match parse_amount(&args.noise, "--noise")? {
+        Amount::Absolute(v) => Sigma::Absolute(v),
+        Amount::Relative(f) => Sigma::Relative(f),
+    };
+    let spec = CloudSpec {
+        sampling,
+        points: args.points,
+        sigma,
+        seed: args.seed,
+        mesh_name: mesh_name.clone(),
+    };
+    let cloud = generate_cloud(mesh, &spec).context("cannot generate the cloud")?;
+    cloud
+        .write(&args.out)
+        .with_context(|| format!("cannot write the cloud to {}", args.out.display()))?;
+    println!(
+        "wrote {} {} points of {} to {} in {:.2} s",
+        cloud.points.len(),
+        match sampling {
+            Sampling::Poisson => "Poisson-disk",
+            Sampling::Uniform => "uniform",
+        },
+        mesh_name,
+        args.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    println!(
+        "  noise sigma {} world units per axis ({:.3} % of the bounding radius {}), isotropic",
+        sig6(cloud.sigma_abs),
+        100.0 * cloud.sigma_abs / radius,
+        sig6(radius)
+    );
+    println!(
+        "  cloud: {}  truth: {}  (beltrami eval --pred {} --gt {})",
+        args.out.join("cloud.ply").display(),
+        args.out.join("gt.ply").display(),
+        args.out.join("cloud.ply").display(),
+        args.out.join("gt.ply").display()
+    );
+    println!(
+        "  config: {}  (beltrami run {})",
+        args.out.join("set.yaml").display(),
+        args.out.join("set.yaml").display()
+    );
+    Ok(0)
+}
+
 /// Runs `beltrami synth`; returns the exit code.
 pub fn run(args: SynthArgs) -> Result<i32> {
     let start = Instant::now();
+    if let Some(method) = &args.unstructured {
+        return run_unstructured(&args, method, start);
+    }
     let (mesh, mesh_name) = load_mesh(&args)?;
     let (_, radius) = mesh.bounding_sphere();
 
