@@ -13,13 +13,15 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use serde::Serialize;
 
+use crate::flow::registration::{RegistrationReport, RigidMotion};
 use crate::interscan::{inter_scan_residual, InterScan};
 use crate::io::atomic::{self, Staged};
 use crate::io::config::JobSpec;
 use crate::io::ply::{
     self, Column, ColumnData, Encoding, PlyCloud, PlyError, ReadOptions, ScalarType,
 };
-use crate::params::NonFinitePolicy;
+use crate::io::poses::{self, PosesConfig, PosesError, PosesScan};
+use crate::params::{NonFinitePolicy, Params, RegistrationMode};
 use crate::pipeline::{self, DenoiseReport, IterationStats, Observer, ScanInput};
 use crate::resources::{self, Budget, BudgetSource, MemoryEstimate, ScanCounts};
 use crate::scanset::Pose;
@@ -126,6 +128,9 @@ pub enum JobError {
     /// The algorithm refused the input.
     #[error(transparent)]
     Pipeline(#[from] pipeline::PipelineError),
+    /// The poses config (`output.poses`) could not be written (staged).
+    #[error(transparent)]
+    Poses(#[from] PosesError),
 }
 
 /// One scan of a job, loaded and posed.
@@ -182,8 +187,22 @@ pub struct JobReport {
     pub inter_scan_s: f64,
     /// Files written.
     pub outputs: Vec<PathBuf>,
+    /// `output.poses`: what the written config's poses are.
+    pub poses: Option<PosesOutput>,
     /// Warnings and notes (ignored PLY elements, dropped points).
     pub notes: Vec<String>,
+}
+
+/// The config of refined poses a job wrote (`output.poses`).
+#[derive(Debug, Clone, Serialize)]
+pub struct PosesOutput {
+    /// The file.
+    pub path: PathBuf,
+    /// Whether its poses hold the registration's rigid correction (`rigid` or
+    /// `rigid_warp` applied); otherwise they are the input poses, unchanged.
+    pub refined: bool,
+    /// What they are and why, in one line (also among the job's notes).
+    pub note: String,
 }
 
 /// The inter-scan residual of a job's scans before and after denoising.
@@ -371,6 +390,9 @@ pub fn output_paths(spec: &JobSpec) -> Vec<PathBuf> {
         if let Some(p) = spec.output.per_scan_path(&spec.scans[t].name) {
             v.push(p);
         }
+    }
+    if let Some(p) = &spec.output.poses {
+        v.push(p.clone());
     }
     v
 }
@@ -849,6 +871,13 @@ pub fn run_job_with(
         let cloud = merged_cloud(&scans, &spec.targets, &outcome, origin, &mut notes);
         staged.push(stage_output(path, &cloud, encoding)?);
     }
+    let mut poses_output = None;
+    if let Some(path) = &spec.output.poses {
+        let (config, written) = poses_config(spec, &scans, &outcome.report, origin, path);
+        staged.push(poses::stage_poses(path, &config)?);
+        notes.push(format!("{}: {}", path.display(), written.note));
+        poses_output = Some(written);
+    }
     let mut outputs: Vec<PathBuf> = Vec::new();
     for file in staged.drain(..) {
         let path = file.destination().to_path_buf();
@@ -909,8 +938,212 @@ pub fn run_job_with(
         inter_scan,
         inter_scan_s,
         outputs,
+        poses: poses_output,
         notes,
     })
+}
+
+/// The pose after the rigid correction `m` of the registration, which moved the scan's
+/// points in the job's local frame (world − `origin`): `q = A (p_world − o) + b + o`, so
+/// the new pose is `(A R, t + (A − I)(t − o) + b)`, the correction composed with the
+/// pose (formed so that survey coordinates keep their precision).
+pub fn corrected_pose(pose: &Pose, m: &RigidMotion, origin: [f64; 3]) -> Pose {
+    let a = m.matrix();
+    let local = pose.translation - Vector3::from(origin);
+    Pose {
+        rotation: a * pose.rotation,
+        translation: pose.translation + (a * local - local + Vector3::from(m.translation)),
+    }
+}
+
+fn mode_name(m: RegistrationMode) -> &'static str {
+    match m {
+        RegistrationMode::Off => "off",
+        RegistrationMode::Rigid => "rigid",
+        RegistrationMode::Warp => "warp",
+        RegistrationMode::RigidWarp => "rigid_warp",
+        RegistrationMode::Auto => "auto",
+    }
+}
+
+/// What the poses config of `output.poses` holds: the scans with their poses (corrected by
+/// the registration's rigid part where one was applied), the comments that say which, and
+/// the report's entry.
+fn poses_config<'a>(
+    spec: &'a JobSpec,
+    scans: &'a [LoadedScan],
+    report: &DenoiseReport,
+    origin: [f64; 3],
+    path: &Path,
+) -> (PosesConfig<'a>, PosesOutput) {
+    let reg = report.registration.as_ref();
+    let params = &spec.params;
+    let asked = mode_name(params.registration);
+    // `registration: auto` names the model it chose.
+    let model = |r: &RegistrationReport| {
+        if params.registration == RegistrationMode::Auto {
+            format!("auto → {}", mode_name(r.mode))
+        } else {
+            asked.to_string()
+        }
+    };
+    let rigid_part = |r: &RegistrationReport| {
+        matches!(
+            r.mode,
+            RegistrationMode::Rigid | RegistrationMode::RigidWarp
+        )
+    };
+    let warp_part = |r: &RegistrationReport| {
+        matches!(r.mode, RegistrationMode::Warp | RegistrationMode::RigidWarp)
+    };
+    let refined = reg.is_some_and(|r| r.applied && rigid_part(r));
+    let (status, what) = match reg {
+        None => (
+            format!("registration: {}", not_run(params, scans.len(), report.noiseless)),
+            "No registration ran: the poses below are the input poses, unchanged".to_string(),
+        ),
+        Some(r) if !r.applied => (
+            format!(
+                "registration: {}, refused ({})",
+                if r.tried.is_empty() { model(r) } else { asked.to_string() },
+                refusal(r)
+            ),
+            "The registration was refused: the poses below are the input poses, unchanged"
+                .to_string(),
+        ),
+        Some(r) if !rigid_part(r) => (
+            format!("registration: {}, applied", model(r)),
+            "A warp is no rigid motion and cannot be a pose: the poses below are the input poses, unchanged (each scan's warp RMS in a comment)".to_string(),
+        ),
+        Some(r) if warp_part(r) => (
+            format!("registration: {}, applied", model(r)),
+            "The poses below hold only the rigid part of the correction (new pose = rigid correction ∘ input pose); the warp (each scan's RMS in a comment) cannot be a pose".to_string(),
+        ),
+        Some(r) => (
+            format!("registration: {}, applied", model(r)),
+            "The poses below are the refined poses: the registration's rigid correction composed with each input pose (new pose = correction ∘ input pose)".to_string(),
+        ),
+    };
+    let out_dir = poses::output_folder(path);
+    let header = vec![
+        format!(
+            "Scans and poses of job `{}`, written by beltrami {} (output.poses); {status}.",
+            spec.name,
+            env!("CARGO_PKG_VERSION")
+        ),
+        format!("{what}."),
+        "Poses are row-major 4x4 matrices, p_world = R · p + t (docs/config.md, \"Poses\"); paths are relative to this file.".to_string(),
+        "The job's parameters are not copied (the built-in defaults apply): the default `registration: auto`".to_string(),
+        "refines the poses again; add `params: { registration: off }` to take them as they are.".to_string(),
+        format!(
+            "Outputs go to {out_dir}/ beside this file, so running it does not replace those of the job that wrote it."
+        ),
+    ];
+    let entries = scans
+        .iter()
+        .enumerate()
+        .map(|(c, s)| {
+            let corr = reg.and_then(|r| r.scans.get(c).map(|sc| (r, sc)));
+            let mut comments = Vec::new();
+            let mut pose = s.pose;
+            if let Some((r, sc)) = corr.filter(|(r, _)| r.applied) {
+                if rigid_part(r) {
+                    pose = corrected_pose(&s.pose, &sc.rigid, origin);
+                    let moved = (pose.translation - s.pose.translation).norm();
+                    comments.push(format!(
+                        "{}: rigid correction {:.6}°, pose translation moved by {moved:.6e}, RMS move of its points {:.6e} (world units)",
+                        s.name, sc.rotation_deg, sc.rms_move
+                    ));
+                }
+                if warp_part(r) {
+                    comments.push(format!(
+                        "{}: warp RMS {:.6e} world units, not a pose: {}",
+                        s.name,
+                        sc.warp_rms,
+                        if rigid_part(r) {
+                            "this pose holds only the rigid part"
+                        } else {
+                            "this is the input pose"
+                        }
+                    ));
+                }
+            }
+            PosesScan {
+                name: &s.name,
+                path: &s.path,
+                pose,
+                weight: s.weight,
+                noise_sigma: s.sigma,
+                comments,
+            }
+        })
+        .collect();
+    let denoise = (spec.targets.len() != scans.len()).then(|| {
+        spec.targets
+            .iter()
+            .map(|&t| scans[t].name.as_str())
+            .collect()
+    });
+    let config = PosesConfig {
+        job: &spec.name,
+        header,
+        scans: entries,
+        denoise,
+        merged: spec.output.merged.is_some(),
+        per_scan: spec.output.per_scan_dir.is_some(),
+        ascii: spec.output.ascii,
+    };
+    let note = format!("poses config ({status}): {what}");
+    (
+        config,
+        PosesOutput {
+            path: path.to_path_buf(),
+            refined,
+            note,
+        },
+    )
+}
+
+/// Why no registration report exists.
+fn not_run(params: &Params, scans: usize, noiseless: bool) -> String {
+    let asked = mode_name(params.registration);
+    if params.registration == RegistrationMode::Off {
+        "off".to_string()
+    } else if scans < 2 {
+        format!("{asked}, not run (one scan)")
+    } else if noiseless {
+        format!("{asked}, not run (noiseless input)")
+    } else if params.registration == RegistrationMode::Auto {
+        "auto, skipped with flow.iterations: 0".to_string()
+    } else {
+        format!("{asked}, not run")
+    }
+}
+
+/// Why a registration was not applied, in a few words.
+fn refusal(r: &RegistrationReport) -> String {
+    let Some(before) = r.residual_before else {
+        return "no scan pair overlaps".to_string();
+    };
+    let after = |c: Option<f64>| c.map_or("—".to_string(), |a| format!("{a:.4e}"));
+    if r.tried.is_empty() {
+        format!(
+            "overlap distance {before:.4e} → {}, more than {} of before",
+            after(r.residual_after),
+            r.options.accept_ratio
+        )
+    } else {
+        let tried: Vec<String> = r
+            .tried
+            .iter()
+            .map(|c| format!("{} {}", mode_name(c.mode), after(c.residual_after)))
+            .collect();
+        format!(
+            "overlap distance {before:.4e} → {}, each more than {} of before",
+            tried.join(", "),
+            r.options.accept_ratio
+        )
+    }
 }
 
 /// Creates the output's folder and writes the cloud to a fsynced temporary beside it.
@@ -1146,6 +1379,7 @@ mod tests {
                 merged: Some(PathBuf::from("/tmp/x.ply")),
                 per_scan_dir: None,
                 ascii: false,
+                poses: None,
             },
             params: crate::params::Params::default(),
             notes: Vec::new(),

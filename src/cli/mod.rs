@@ -543,6 +543,7 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
             merged: Some(a.output.clone()),
             per_scan_dir: None,
             ascii: a.common.ascii,
+            poses: None,
         },
         params,
         notes: Vec::new(),

@@ -28,10 +28,17 @@
 //! polynomials of total degree ≤ 2 does not change under an affine change of image
 //! coordinates, so the field does not depend on how the image axes are turned or scaled.
 //!
+//! Each round's rigid increment is applied as an exact rotation about the scan's centroid
+//! (the rotation vector's exponential, which agrees with the linearised `J_i x_c` to first
+//! order) and a translation, so the rigid part of the correction is a rigid motion: the
+//! rounds' motions are composed per scan into [`ScanCorrection::rigid`], which maps each input
+//! point to its corrected position exactly with `rigid`, and up to the warp's displacement
+//! ([`ScanCorrection::warp_rms`]) with `rigid_warp`.
+//!
 //! Pure computation, parallel, with the normal equations summed in a fixed order: the
 //! result is the same for any thread count.
 
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -101,6 +108,60 @@ impl Default for RegistrationOptions {
     }
 }
 
+/// A rigid motion `p ↦ R p + t` of the registration's frame (the frame of the points given
+/// to [`register`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RigidMotion {
+    /// `R`, row-major; orthonormal with determinant +1 (to rounding).
+    pub rotation: [[f64; 3]; 3],
+    /// `t`, world units.
+    pub translation: [f64; 3],
+}
+
+impl RigidMotion {
+    /// The identity.
+    pub const IDENTITY: RigidMotion = RigidMotion {
+        rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        translation: [0.0; 3],
+    };
+
+    /// `R` as a matrix.
+    pub fn matrix(&self) -> Matrix3<f64> {
+        Matrix3::from_row_slice(&self.rotation.concat())
+    }
+
+    fn from_parts(r: &Matrix3<f64>, t: &Vector3<f64>) -> RigidMotion {
+        RigidMotion {
+            rotation: [0, 1, 2].map(|i| [r[(i, 0)], r[(i, 1)], r[(i, 2)]]),
+            translation: [t.x, t.y, t.z],
+        }
+    }
+
+    /// `R p + t`.
+    pub fn apply(&self, p: &[f64; 3]) -> [f64; 3] {
+        let q = self.matrix() * Vector3::from(*p) + Vector3::from(self.translation);
+        [q.x, q.y, q.z]
+    }
+
+    /// `self ∘ first`: first `first`, then `self`.
+    pub fn after(&self, first: &RigidMotion) -> RigidMotion {
+        let r = self.matrix();
+        RigidMotion::from_parts(
+            &(r * first.matrix()),
+            &(r * Vector3::from(first.translation) + Vector3::from(self.translation)),
+        )
+    }
+
+    /// The rotation angle, degrees.
+    pub fn angle_deg(&self) -> f64 {
+        let r = self.matrix();
+        (0.5 * (r.trace() - 1.0))
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees()
+    }
+}
+
 /// What the registration did to one scan.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ScanCorrection {
@@ -108,10 +169,21 @@ pub struct ScanCorrection {
     pub rms_move: f64,
     /// Largest displacement applied, world units.
     pub max_move: f64,
-    /// `rigid`: rotation angle, degrees (0 with `warp`).
+    /// `rigid`, `rigid_warp`: the rotation angle of [`ScanCorrection::rigid`], degrees
+    /// (0 with `warp`).
     pub rotation_deg: f64,
-    /// `rigid`: translation of its centroid, world units (zero with `warp`).
+    /// `rigid`, `rigid_warp`: the translation parameters (the estimated error's translation
+    /// at the scan's centroid: the correction moves the centroid by about minus this), world
+    /// units (zero with `warp`).
     pub translation: [f64; 3],
+    /// The rigid part of the correction, composed over the rounds: a point `p` of the scan
+    /// (as given to [`register`]) goes to `rigid.apply(p)`, plus the warp's displacement with
+    /// `rigid_warp`. The identity with `warp`. Like the other fields, what the correction
+    /// does or would have done: see [`RegistrationReport::applied`].
+    pub rigid: RigidMotion,
+    /// `warp`, `rigid_warp`: root-mean-square length of the displacement beyond the rigid
+    /// part (the warp's), world units; 0 with `rigid`.
+    pub warp_rms: f64,
     /// The parameters accumulated over the rounds: rotation vector times the scan's extent
     /// and translation (`rigid`), then the Legendre coefficients in the order 1, u, v, P₂(u),
     /// uv, P₂(v) (`warp`), world units; zero where the mode has none.
@@ -253,6 +325,29 @@ impl Model {
         row
     }
 
+    /// The rigid part of the correction for parameters x: the rotation by −ω (ω = x[0..3]
+    /// / extent) about the centre, then the translation by −x[3..6], so that
+    /// `p ↦ p − J_i x` to first order. The identity without a rigid part.
+    fn rigid_step(&self, mode: RegistrationMode, x: &[f64]) -> RigidMotion {
+        if !rigid(mode) {
+            return RigidMotion::IDENTITY;
+        }
+        let w = Vector3::new(x[0], x[1], x[2]) / self.extent;
+        let r = *Rotation3::new(-w).matrix();
+        let t = self.centre - r * self.centre - Vector3::new(x[3], x[4], x[5]);
+        RigidMotion::from_parts(&r, &t)
+    }
+
+    /// The warp part of the displacement `J_i x` of point i (zero without a warp).
+    fn warp_displacement(&self, mode: RegistrationMode, i: usize, x: &[f64]) -> Vector3<f64> {
+        if !warp(mode) {
+            return Vector3::zeros();
+        }
+        let [u, v] = self.uv[i];
+        let f: f64 = legendre(u, v).iter().zip(&x[6..]).map(|(a, b)| a * b).sum();
+        self.dirs[i] * f
+    }
+
     /// The displacement `J_i x` of point i (at position p) for parameters x.
     fn displacement(
         &self,
@@ -266,12 +361,7 @@ impl Model {
             let w = Vector3::new(x[0], x[1], x[2]) / self.extent;
             d += w.cross(&(p - self.centre)) + Vector3::new(x[3], x[4], x[5]);
         }
-        if warp(mode) {
-            let [u, v] = self.uv[i];
-            let f: f64 = legendre(u, v).iter().zip(&x[6..]).map(|(a, b)| a * b).sum();
-            d += self.dirs[i] * f;
-        }
-        d
+        d + self.warp_displacement(mode, i, x)
     }
 }
 
@@ -326,6 +416,8 @@ pub fn register(
                 max_move: 0.0,
                 rotation_deg: 0.0,
                 translation: [0.0; 3],
+                rigid: RigidMotion::IDENTITY,
+                warp_rms: 0.0,
                 parameters: [0.0; TERMS],
                 observations: 0,
             };
@@ -371,6 +463,7 @@ pub fn register(
         .map(|(s, m)| move_gram(s.points, m, mode, opts.samples))
         .collect();
     let mut total = vec![[0.0; TERMS]; n_scans];
+    let mut rigid_total = vec![RigidMotion::IDENTITY; n_scans];
     for round in 0..=opts.rounds {
         let obs = observations(&cur, &models, mode, opts);
         let med = median_abs(obs.iter().map(|o| o.r));
@@ -390,19 +483,26 @@ pub fn register(
         let Some(x) = solve(&obs, n_scans, opts, &total, &moves, round == 0) else {
             break;
         };
-        // Apply the increment (rigid: linearised about the current positions).
+        // Apply the increment: the rigid part as an exact rotation about the centroid and a
+        // translation (the linearised J_i x_c to first order), then the warp's displacement.
+        let steps: Vec<RigidMotion> = models
+            .iter()
+            .enumerate()
+            .map(|(c, m)| m.rigid_step(mode, &x[c * TERMS..(c + 1) * TERMS]))
+            .collect();
         cur.par_iter_mut().enumerate().for_each(|(c, pts)| {
             let xc = &x[c * TERMS..(c + 1) * TERMS];
+            let (r, t) = (steps[c].matrix(), Vector3::from(steps[c].translation));
             for (i, p) in pts.iter_mut().enumerate() {
-                let q = Vector3::from(*p);
-                let d = models[c].displacement(mode, i, &q, xc);
-                *p = [q.x - d.x, q.y - d.y, q.z - d.z];
+                let q = r * Vector3::from(*p) + t - models[c].warp_displacement(mode, i, xc);
+                *p = [q.x, q.y, q.z];
             }
         });
         for c in 0..n_scans {
             for k in 0..TERMS {
                 total[c][k] += x[c * TERMS + k];
             }
+            rigid_total[c] = steps[c].after(&rigid_total[c]);
         }
     }
     for (c, sc) in report.scans.iter_mut().enumerate() {
@@ -416,9 +516,18 @@ pub fn register(
         sc.max_move = max;
         sc.parameters = total[c];
         if rigid(mode) {
-            let w = Vector3::new(total[c][0], total[c][1], total[c][2]) / models[c].extent;
-            sc.rotation_deg = w.norm().to_degrees();
+            sc.rigid = rigid_total[c];
+            sc.rotation_deg = rigid_total[c].angle_deg();
             sc.translation = [total[c][3], total[c][4], total[c][5]];
+        }
+        if warp(mode) {
+            let sum: f64 = scans[c]
+                .points
+                .iter()
+                .zip(&cur[c])
+                .map(|(p, q)| (Vector3::from(sc.rigid.apply(p)) - Vector3::from(*q)).norm_squared())
+                .sum();
+            sc.warp_rms = (sum / scans[c].points.len().max(1) as f64).sqrt();
         }
     }
     report.applied = match (report.residual_before, report.residual_after) {

@@ -89,6 +89,9 @@ pub struct OutputSpec {
     pub per_scan_dir: Option<PathBuf>,
     /// Write ASCII PLY instead of binary little endian.
     pub ascii: bool,
+    /// A config (YAML) with the job's scans and their poses after the registration's
+    /// rigid correction (`output.poses`, [`crate::io::poses`]).
+    pub poses: Option<PathBuf>,
 }
 
 impl OutputSpec {
@@ -524,7 +527,7 @@ const SCAN_KEYS: &[&str] = &[
     "weight",
     "noise_sigma",
 ];
-const OUTPUT_KEYS: &[&str] = &["merged", "per_scan_dir", "ascii"];
+const OUTPUT_KEYS: &[&str] = &["merged", "per_scan_dir", "ascii", "poses"];
 
 // ---------------------------------------------------------------------------
 // Jobs in the making.
@@ -1830,6 +1833,7 @@ impl Checker {
             merged: None,
             per_scan_dir: None,
             ascii: false,
+            poses: None,
         };
         if let Some(n) = fields.get("merged") {
             let field = join(path, "merged");
@@ -1868,11 +1872,26 @@ impl Checker {
                 spec.ascii = b;
             }
         }
-        if fields.get("merged").is_none() && fields.get("per_scan_dir").is_none() {
+        if let Some(n) = fields.get("poses") {
+            let field = join(path, "poses");
+            if let Some(p) = self.read_path(n, &field) {
+                files.push(OutputFile {
+                    path: p.clone(),
+                    field,
+                    loc: Loc::of(n),
+                    what: "the poses config".to_string(),
+                });
+                spec.poses = Some(p);
+            }
+        }
+        if ["merged", "per_scan_dir", "poses"]
+            .iter()
+            .all(|k| fields.get(k).is_none())
+        {
             self.push(
                 fields.loc,
                 path,
-                "give at least one of `merged` (one world-frame PLY) and `per_scan_dir` (one PLY per scan)",
+                "give at least one of `merged` (one world-frame PLY), `per_scan_dir` (one PLY per scan) and `poses` (the scans with their refined poses, as a config)",
             );
         }
 

@@ -1,8 +1,10 @@
-//! File formats: PLY clouds, YAML configs, Stanford `.conf` registrations.
+//! File formats: PLY clouds, YAML configs, Stanford `.conf` registrations, and a job's
+//! poses written back as a config.
 pub mod atomic;
 pub mod conf;
 pub mod config;
 pub mod ply;
+pub mod poses;
 
 use std::io::{self, Read};
 use std::path::Path;

@@ -6,5 +6,6 @@ mod hardening;
 mod interscan;
 mod other_tools;
 mod parsers;
+mod poses;
 mod quality;
 mod support;
