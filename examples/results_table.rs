@@ -25,6 +25,7 @@ use rayon::prelude::*;
 use beltrami::eval::{evaluate, EvalOptions, EvalReport, GroundTruth};
 use beltrami::io::conf::read_conf;
 use beltrami::io::ply::{read_ply, write_ply, Encoding, PlyCloud, ReadOptions, ScalarType};
+use beltrami::lab::cloud::{generate_cloud, CloudSpec, Sampling};
 use beltrami::mesh::{Mesh, MeshIndex};
 use beltrami::neighborhood::ScanIndex;
 use beltrami::normals::CovarianceAccumulator;
@@ -32,7 +33,7 @@ use beltrami::params::{
     ConsensusHeights, FusionMode, Interpolation, MoveDirection, NoiseSigma, NormalMethod,
     OwnHeight, Params, RegistrationMode, UpdateMode,
 };
-use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent};
+use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent, IDENTITY_ROTATION};
 use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views, MAX_RAYS_PER_SIDE};
 
 /// Elevation of the `ringN` sensors above the object's equator, degrees.
@@ -68,12 +69,18 @@ const PROBE_RAYS: usize = 64;
 const WARP_MISREG_DEG: f64 = 0.5;
 /// The warp section's mis-registration row: largest translation, in σ.
 const WARP_MISREG_SIGMAS: f64 = 4.0;
+/// The unstructured section: default shapes.
+const CLOUD_SHAPES: [&str; 7] = ["sphere", "torus", "cad", "bunny", "tube", "chair", "plate"];
+/// The unstructured section: default noise levels, % of the bounding radius.
+const CLOUD_NOISE_PCT: [f64; 4] = [0.5, 1.0, 2.0, 3.0];
+/// The unstructured section: default Poisson-disk points per cloud.
+const CLOUD_POINTS: usize = 10_000;
 
 const USAGE: &str = "\
 results_table: denoise synthetic scan sets (and the real bunny) with every method, measure
 against the ground truth, print a markdown table.
 
-  --shapes LIST     sphere,torus,cube,cad,bunny (default all)
+  --shapes LIST     sphere,torus,cube,cad,bunny (default all; also tube,chair,plate)
   --noise LIST      depth noise σ in % of the bounding radius (default 0.5,1,2)
   --views LIST      ringN (N sensors on a ring, 20° up) and turntableN (two rings, +20° and
                     -15°, interleaved) (default ring5,turntable12)
@@ -105,6 +112,17 @@ against the ground truth, print a markdown table.
   --warp-shapes L   shapes of those sections (default bunny,cad)
   --warp-cases L    their rows: warp RMS in σ, and `misreg` (0.5°, 4σ) (default 2,4,8,misreg)
   --warp-points N   points per view there (default 8000)
+  --unstructured-rows  add the section \"Single unstructured clouds\": one Poisson-disk
+                    cloud per shape and noise level (isotropic 3D Gaussian noise, no
+                    sensor), beltrami as one channel with σ auto and with the true σ, and
+                    the peers; σ auto ÷ truth per row on stderr as it goes
+  --only-unstructured  only that section (no main table, no real bunny, no warp sections
+                    unless --warp-rows)
+  --unstructured-shapes L  its shapes (default sphere,torus,cad,bunny,tube,chair,plate)
+  --unstructured-noise L   its σ levels, % of the bounding radius (default 0.5,1,2,3)
+  --unstructured-points N  points per cloud (default 10000)
+  --sigma-only      in that section, only the σ auto estimate (no flow, no peers, no
+                    evaluation): the quick loop for working on the estimator
   --seed N          seed of the scan simulation and the evaluation samples (default 0)
   --out FILE        write the markdown there (default: stdout); keeps its intro
   -h, --help        this text
@@ -319,8 +337,21 @@ struct Options {
     warp_shapes: Vec<String>,
     warp_cases: Vec<WarpCase>,
     warp_points: usize,
+    unstructured_rows: bool,
+    only_unstructured: bool,
+    cloud_shapes: Vec<String>,
+    cloud_noise_pct: Vec<f64>,
+    cloud_points: usize,
+    sigma_only: bool,
     seed: u64,
     out: Option<PathBuf>,
+}
+
+impl Options {
+    /// Whether the main table runs (not with `--only-warp` or `--only-unstructured`).
+    fn main_table(&self) -> bool {
+        !self.only_warp && !self.only_unstructured
+    }
 }
 
 fn list(v: &str) -> impl Iterator<Item = &str> {
@@ -332,10 +363,22 @@ fn parse_shapes(flag: &str, v: &str) -> Result<Vec<String>> {
     let shapes: Vec<String> = list(v).map(String::from).collect();
     for s in &shapes {
         if s != "bunny" && Mesh::builtin(s).is_none() {
-            bail!("{flag}: unknown shape '{s}' (sphere, torus, cube, cad, bunny)");
+            bail!(
+                "{flag}: unknown shape '{s}' (sphere, torus, cube, cad, bunny, tube, chair, plate)"
+            );
         }
     }
     Ok(shapes)
+}
+
+/// A list of positive percentages (`0.5,1,2` or `0.5%,1%`).
+fn parse_percentages(flag: &str, v: &str) -> Result<Vec<f64>> {
+    list(v)
+        .map(|s| match s.trim_end_matches('%').parse::<f64>() {
+            Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+            _ => bail!("{flag}: '{s}' is not a positive percentage"),
+        })
+        .collect()
 }
 
 /// A positive count.
@@ -373,6 +416,12 @@ fn parse_args(args: &[String]) -> Result<Options> {
             WarpCase::Misreg,
         ],
         warp_points: WARP_POINTS_PER_VIEW,
+        unstructured_rows: false,
+        only_unstructured: false,
+        cloud_shapes: CLOUD_SHAPES.map(String::from).to_vec(),
+        cloud_noise_pct: CLOUD_NOISE_PCT.to_vec(),
+        cloud_points: CLOUD_POINTS,
+        sigma_only: false,
         seed: 0,
         out: None,
     };
@@ -410,19 +459,13 @@ fn parse_args(args: &[String]) -> Result<Options> {
             "--peers" => o.peers = PeerChoice::Dir(PathBuf::from(value()?)),
             "--no-peers" => o.peers = PeerChoice::Off,
             "--threads" => o.threads = Some(parse_count(name, &value()?)?),
-            "--noise" => {
-                let v = value()?;
-                let parsed: Result<Vec<f64>> = list(&v)
-                    .map(|s| {
-                        let t = s.trim_end_matches('%');
-                        match t.parse::<f64>() {
-                            Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
-                            _ => bail!("--noise: '{s}' is not a positive percentage"),
-                        }
-                    })
-                    .collect();
-                noise = Some(parsed?);
-            }
+            "--noise" => noise = Some(parse_percentages(name, &value()?)?),
+            "--unstructured-rows" => o.unstructured_rows = true,
+            "--only-unstructured" => o.only_unstructured = true,
+            "--unstructured-shapes" => o.cloud_shapes = parse_shapes(name, &value()?)?,
+            "--unstructured-noise" => o.cloud_noise_pct = parse_percentages(name, &value()?)?,
+            "--unstructured-points" => o.cloud_points = parse_count(name, &value()?)?,
+            "--sigma-only" => o.sigma_only = true,
             "--views" => {
                 let v = value()?;
                 views = Some(list(&v).map(ViewKind::parse).collect::<Result<Vec<_>>>()?);
@@ -515,6 +558,7 @@ fn parse_args(args: &[String]) -> Result<Options> {
         o.rays = r;
     }
     o.warp_rows |= o.only_warp;
+    o.unstructured_rows |= o.only_unstructured;
     // Headline (1 %) rows first, then the others in the order given.
     o.noise_pct.sort_by_key(|&x| (x - 1.0).abs() > 1e-12);
     Ok(o)
@@ -1496,6 +1540,7 @@ struct Header<'a> {
     elapsed_s: f64,
     synthetic_s: f64,
     warp_s: f64,
+    cloud_s: f64,
     load_start: String,
     /// Read when the run starts, so a commit made during a long run does not show.
     commit: String,
@@ -1505,7 +1550,13 @@ struct Header<'a> {
     point_counts: Vec<PointCount>,
 }
 
-fn render(h: &Header, rows: &[Row], warp: &[Row], bunny: Option<&Row>) -> String {
+fn render(
+    h: &Header,
+    rows: &[Row],
+    warp: &[Row],
+    clouds: &[CloudRow],
+    bunny: Option<&Row>,
+) -> String {
     let o = h.opts;
     let mut md = String::new();
     let _ = writeln!(md, "# Results\n");
@@ -1514,23 +1565,29 @@ fn render(h: &Header, rows: &[Row], warp: &[Row], bunny: Option<&Row>) -> String
     let _ = writeln!(md, "- machine: {}", machine());
     let _ = writeln!(md, "- commit: {}", h.commit);
     let _ = write!(md, "- run time:");
-    if !o.only_warp {
-        let _ = write!(
-            md,
+    let mut parts = Vec::new();
+    if o.main_table() {
+        parts.push(format!(
             " {:.1} min for {} synthetic rows",
             h.synthetic_s / 60.0,
             rows.len()
-        );
+        ));
     }
     if o.warp_rows {
-        let _ = write!(
-            md,
-            "{} {:.1} min for {} warp-section rows",
-            if o.only_warp { "" } else { "," },
+        parts.push(format!(
+            " {:.1} min for {} warp-section rows",
             h.warp_s / 60.0,
             warp.len()
-        );
+        ));
     }
+    if o.unstructured_rows {
+        parts.push(format!(
+            " {:.1} min for {} unstructured rows",
+            h.cloud_s / 60.0,
+            clouds.len()
+        ));
+    }
+    md.push_str(&parts.join(","));
     if bunny.is_some() {
         let _ = write!(md, ", {:.1} min with the real bunny", h.elapsed_s / 60.0);
     }
@@ -1551,10 +1608,13 @@ fn render(h: &Header, rows: &[Row], warp: &[Row], bunny: Option<&Row>) -> String
     }
 
     let _ = writeln!(md, "## Settings\n");
-    if !o.only_warp {
+    if o.main_table() {
         main_settings(&mut md, h, rows);
     }
     let sigma_text = match o.sigma {
+        _ if !o.main_table() && !o.warp_rows => {
+            "`auto` and the true σ (the unstructured section runs both)"
+        }
         SigmaMode::True => "the true σ of the set",
         SigmaMode::Auto => "`auto` (estimated per job)",
     };
@@ -1611,14 +1671,22 @@ fn render(h: &Header, rows: &[Row], warp: &[Row], bunny: Option<&Row>) -> String
             UpdateMode::Consensus => "consensus",
         },
     );
-    let _ = writeln!(
-        md,
-        "- evaluation: `EvalOptions::default()` (100 000 surface samples, sharp edges at \
-         30°), seed {}, `edge_distance` = {EDGE_SPACINGS} × the set's sample spacing \
-         (angular step × mean range, the mean over its scans), the same for every method \
-         of a row, peers included.",
-        o.seed
-    );
+    if o.main_table() || o.warp_rows {
+        let _ = writeln!(
+            md,
+            "- evaluation: `EvalOptions::default()` (100 000 surface samples, sharp edges at \
+             30°), seed {}, `edge_distance` = {EDGE_SPACINGS} × the set's sample spacing \
+             (angular step × mean range, the mean over its scans), the same for every method \
+             of a row, peers included.",
+            o.seed
+        );
+    } else {
+        let _ = writeln!(
+            md,
+            "- evaluation: `EvalOptions::default()` (100 000 surface samples), seed {}.",
+            o.seed
+        );
+    }
     peers_note(&mut md, h);
     md.push('\n');
 
@@ -1701,6 +1769,7 @@ fn render(h: &Header, rows: &[Row], warp: &[Row], bunny: Option<&Row>) -> String
     }
 
     warp_sections(&mut md, warp, o.warp_points);
+    cloud_section(&mut md, clouds, o, h.peers);
 
     if !rows.is_empty() {
         let _ = writeln!(md, "## All rows\n");
@@ -2196,6 +2265,428 @@ fn detail_table(md: &mut String, rows: &[&Row]) {
     md.push('\n');
 }
 
+/// A method of the unstructured section.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum CloudMethod {
+    /// The noisy cloud itself.
+    Noisy,
+    /// Beltrami, one channel, `noise_sigma: auto`.
+    Auto,
+    /// Beltrami, one channel, `noise_sigma` = the true σ.
+    Truth,
+    Peer(Peer),
+}
+
+impl CloudMethod {
+    fn name(self) -> &'static str {
+        match self {
+            CloudMethod::Noisy => "noisy",
+            CloudMethod::Auto => "beltrami σ auto",
+            CloudMethod::Truth => "beltrami σ true",
+            CloudMethod::Peer(p) => p.name(),
+        }
+    }
+
+    /// A short name for the progress line.
+    fn short(self) -> &'static str {
+        match self {
+            CloudMethod::Noisy => "noisy",
+            CloudMethod::Auto => "auto",
+            CloudMethod::Truth => "true",
+            CloudMethod::Peer(p) => p.name(),
+        }
+    }
+}
+
+/// One method's measurement on one cloud (P2M, Chamfer ×10⁴ and its seconds), or why not.
+struct CloudCell {
+    method: CloudMethod,
+    result: std::result::Result<(EvalReport, f64), String>,
+}
+
+/// One row of the unstructured section: one cloud, every method.
+struct CloudRow {
+    shape: String,
+    noise_pct: f64,
+    points: usize,
+    /// The true σ per axis, world units.
+    sigma: f64,
+    /// The pipeline's `noise_sigma: auto` estimate (`DenoiseReport::sigma`), or the error.
+    estimate: std::result::Result<f64, String>,
+    cells: Vec<CloudCell>,
+    seconds: f64,
+}
+
+impl CloudRow {
+    fn ratio(&self) -> Option<f64> {
+        self.estimate.as_ref().ok().map(|e| e / self.sigma)
+    }
+
+    fn metric(&self, m: CloudMethod, f: fn(&EvalReport) -> f64) -> Option<f64> {
+        self.cells
+            .iter()
+            .find(|c| c.method == m)
+            .and_then(|c| c.result.as_ref().ok())
+            .map(|(e, _)| f(e))
+    }
+}
+
+fn p2m(e: &EvalReport) -> f64 {
+    e.p2m_1e4.unwrap_or(f64::NAN)
+}
+
+fn chamfer(e: &EvalReport) -> f64 {
+    e.chamfer_l2_1e4
+}
+
+/// Beltrami on one unstructured cloud, as `beltrami denoise cloud.ply --sigma ...` runs it:
+/// one channel, identity pose (the sensor at the world origin), `base` with `sigma`.
+fn denoise_cloud(
+    points: &[[f64; 3]],
+    base: &Params,
+    sigma: NoiseSigma,
+    iterations: Option<usize>,
+) -> Result<(Vec<[f64; 3]>, DenoiseReport, f64)> {
+    let mut params = *base;
+    params.noise_sigma = sigma;
+    if let Some(t) = iterations {
+        params.flow.iterations = t;
+    }
+    let input = ScanInput {
+        name: "cloud",
+        points,
+        sensor: [0.0; 3],
+        rotation: IDENTITY_ROTATION,
+        weight: None,
+        sigma: None,
+    };
+    let clock = Instant::now();
+    let out = denoise(&[input], &[0], &params, &Silent)?;
+    let seconds = clock.elapsed().as_secs_f64();
+    Ok((
+        out.positions.into_iter().flatten().collect(),
+        out.report,
+        seconds,
+    ))
+}
+
+/// The section's methods: noisy, beltrami with σ auto and with the true σ, the peers found.
+fn cloud_methods(peers: Option<&Peers>) -> Vec<CloudMethod> {
+    let mut m = vec![CloudMethod::Noisy, CloudMethod::Auto, CloudMethod::Truth];
+    m.extend(
+        peers
+            .iter()
+            .flat_map(|p| p.available.iter())
+            .map(|&p| CloudMethod::Peer(p)),
+    );
+    m
+}
+
+/// One cloud: `points` Poisson-disk samples of `mesh` with σ = `noise_pct` % of the radius,
+/// every method run and measured (with `--sigma-only`: only the σ estimate).
+fn cloud_row(
+    shape: &str,
+    mesh: &Mesh,
+    truth: &MeshIndex,
+    noise_pct: f64,
+    runner: &Runner,
+    opts: &Options,
+) -> Result<CloudRow> {
+    let clock = Instant::now();
+    let spec = CloudSpec {
+        sampling: Sampling::Poisson,
+        points: opts.cloud_points,
+        sigma: Sigma::Relative(noise_pct / 100.0),
+        seed: opts.seed,
+        mesh_name: shape.to_string(),
+    };
+    let cloud =
+        generate_cloud(mesh.clone(), &spec).with_context(|| format!("cannot sample {shape}"))?;
+    let mut row = CloudRow {
+        shape: shape.to_string(),
+        noise_pct,
+        points: cloud.points.len(),
+        sigma: cloud.sigma_abs,
+        estimate: Err("not run".into()),
+        cells: Vec::new(),
+        seconds: 0.0,
+    };
+    if opts.sigma_only {
+        row.estimate = denoise_cloud(&cloud.points, &runner.base, NoiseSigma::Auto, Some(0))
+            .map(|(_, r, _)| r.sigma)
+            .map_err(|e| format!("{e:#}"));
+        row.seconds = clock.elapsed().as_secs_f64();
+        return Ok(row);
+    }
+    let eval = EvalOptions {
+        edge_distance: Some(EDGE_SPACINGS * median_spacing(&cloud.points)?),
+        seed: opts.seed,
+        ..EvalOptions::default()
+    };
+    for method in cloud_methods(runner.peers.as_ref()) {
+        let output: Result<(Vec<[f64; 3]>, f64)> = match method {
+            CloudMethod::Noisy => Ok((cloud.points.clone(), 0.0)),
+            CloudMethod::Auto => {
+                let run = denoise_cloud(&cloud.points, &runner.base, NoiseSigma::Auto, None);
+                row.estimate = match &run {
+                    Ok((_, r, _)) => Ok(r.sigma),
+                    Err(e) => Err(format!("{e:#}")),
+                };
+                run.map(|(p, _, s)| (p, s))
+            }
+            CloudMethod::Truth => denoise_cloud(
+                &cloud.points,
+                &runner.base,
+                NoiseSigma::Given(cloud.sigma_abs),
+                None,
+            )
+            .map(|(p, _, s)| (p, s)),
+            CloudMethod::Peer(peer) => match runner.peers.as_ref() {
+                Some(peers) => peers
+                    .run(peer, &cloud.points)
+                    .map(|o| (o.points, o.seconds)),
+                None => Err(anyhow::anyhow!("no peer programs")),
+            },
+        };
+        row.cells.push(CloudCell {
+            method,
+            result: output
+                .map(|(points, secs)| {
+                    (
+                        evaluate(&points, None, &GroundTruth::Mesh(truth), &eval),
+                        secs,
+                    )
+                })
+                .map_err(|e| format!("{e:#}")),
+        });
+    }
+    row.seconds = clock.elapsed().as_secs_f64();
+    Ok(row)
+}
+
+/// `σ auto 3.66e-2 ÷ true 1.00e-2 = 3.66`, or why there is no estimate.
+fn estimate_text(r: &CloudRow) -> String {
+    match &r.estimate {
+        Ok(e) => format!(
+            "σ auto {} ÷ true {} = {:.2}",
+            sig3(*e),
+            sig3(r.sigma),
+            e / r.sigma
+        ),
+        Err(e) => format!("σ auto failed ({e})"),
+    }
+}
+
+/// The progress line of an unstructured row (stderr).
+fn cloud_progress(index: usize, total: usize, r: &CloudRow) -> String {
+    let mut s = format!(
+        "[{index}/{total}] unstructured {} {}: {} points; {}",
+        r.shape,
+        noise_label(r.noise_pct),
+        r.points,
+        estimate_text(r)
+    );
+    if !r.cells.is_empty() {
+        s.push_str("; P2M ×1e4");
+        for c in &r.cells {
+            match &c.result {
+                Ok((e, _)) => {
+                    let _ = write!(s, " {} {}", c.method.short(), sig3(p2m(e)));
+                }
+                Err(e) => {
+                    let _ = write!(s, " {} failed ({e})", c.method.short());
+                }
+            }
+        }
+    }
+    let _ = write!(s, "  [{:.0} s]", r.seconds);
+    s
+}
+
+/// The unstructured section's rows: every `--unstructured-shapes` shape at every
+/// `--unstructured-noise` level.
+fn cloud_rows(opts: &Options, runner: &Runner, root: &Path) -> Result<Vec<CloudRow>> {
+    let total = opts.cloud_shapes.len() * opts.cloud_noise_pct.len();
+    let mut rows = Vec::with_capacity(total);
+    for shape in &opts.cloud_shapes {
+        let mesh = load_mesh(shape, root)?;
+        let truth = MeshIndex::new(&mesh)?;
+        for &noise in &opts.cloud_noise_pct {
+            let row = cloud_row(shape, &mesh, &truth, noise, runner, opts)?;
+            eprintln!("{}", cloud_progress(rows.len() + 1, total, &row));
+            rows.push(row);
+        }
+    }
+    Ok(rows)
+}
+
+/// The section "Single unstructured clouds".
+fn cloud_section(md: &mut String, rows: &[CloudRow], o: &Options, peers: Option<&Peers>) {
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "## Single unstructured clouds\n\nEach row: one cloud of {} Poisson-disk samples of \
+         the shape's mesh (`beltrami::lab::cloud`, `beltrami synth --unstructured poisson`: \
+         sample elimination from 5× uniform candidates, Yuksel 2015), with isotropic 3D \
+         Gaussian noise of σ per axis = the row's percentage of the bounding-sphere radius; \
+         no sensor, no scan structure, seed {}. The shapes `tube` (wall 4 % of the radius), \
+         `chair` (legs 5 %) and `plate` (4 % thick) have parts thinner than 5 σ at 1 %. \
+         **beltrami** runs as `beltrami denoise cloud.ply --sigma auto` (or `--sigma` the \
+         true σ) would: one channel, identity pose, the parameters of the settings above \
+         with `noise_sigma` = `auto` or the true σ. *σ auto* is the σ the pipeline used with \
+         `auto` (`DenoiseReport::sigma`) and *÷ true* its ratio to the true σ.{} Cells: \
+         P2M ×10⁴ (Chamfer ×10⁴ in brackets), the literature's unit-sphere numbers \
+         (`docs/metrics.md`; the mesh's bounding sphere, 100 000 surface samples).\n",
+        o.cloud_points,
+        o.seed,
+        match peers {
+            Some(_) => " The peers run on the same noisy cloud.",
+            None => "",
+        }
+    );
+    // σ auto ÷ true: shapes × noise levels.
+    let mut shapes: Vec<&str> = Vec::new();
+    for r in rows {
+        if !shapes.contains(&r.shape.as_str()) {
+            shapes.push(&r.shape);
+        }
+    }
+    let mut levels: Vec<f64> = Vec::new();
+    for r in rows {
+        if !levels.contains(&r.noise_pct) {
+            levels.push(r.noise_pct);
+        }
+    }
+    levels.sort_by(f64::total_cmp);
+    let _ = writeln!(md, "**σ auto ÷ true σ**\n");
+    let mut head = "| shape |".to_string();
+    let mut rule = "|---|".to_string();
+    for &l in &levels {
+        let _ = write!(head, " {} |", noise_label(l));
+        rule.push_str("---:|");
+    }
+    let _ = writeln!(md, "{head}\n{rule}");
+    for &shape in &shapes {
+        let mut line = format!("| {shape} |");
+        for &l in &levels {
+            let cell = rows
+                .iter()
+                .find(|r| r.shape == shape && r.noise_pct == l)
+                .map_or("".to_string(), |r| match r.ratio() {
+                    Some(x) => format!("{x:.2}"),
+                    None => "failed".into(),
+                });
+            let _ = write!(line, " {cell} |");
+        }
+        let _ = writeln!(md, "{line}");
+    }
+    md.push('\n');
+    if o.sigma_only {
+        let _ = writeln!(
+            md,
+            "(`--sigma-only`: the estimate alone, `flow.iterations: 0`; no method run.)\n"
+        );
+        return;
+    }
+    let methods: Vec<CloudMethod> = rows
+        .first()
+        .map(|r| r.cells.iter().map(|c| c.method).collect())
+        .unwrap_or_default();
+    // Mean P2M (and Chamfer) over the 1 % rows.
+    let one: Vec<&CloudRow> = rows
+        .iter()
+        .filter(|r| (r.noise_pct - 1.0).abs() < 1e-12)
+        .collect();
+    if !one.is_empty() {
+        let _ = writeln!(
+            md,
+            "**Mean over the {} rows at 1 %** (P2M ×10⁴, Chamfer ×10⁴ in brackets; a method \
+             that failed on a row is left out of its mean, and the count says so)\n",
+            one.len()
+        );
+        let mut head = "|".to_string();
+        let mut rule = "|".to_string();
+        let mut line = "|".to_string();
+        for &m in &methods {
+            let _ = write!(head, " {} |", m.name());
+            rule.push_str("---:|");
+            let p: Vec<f64> = one.iter().filter_map(|r| r.metric(m, p2m)).collect();
+            let c: Vec<f64> = one.iter().filter_map(|r| r.metric(m, chamfer)).collect();
+            let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+            let mut cell = if p.is_empty() {
+                "—".to_string()
+            } else {
+                format!("{} ({})", sig3(mean(&p)), sig3(mean(&c)))
+            };
+            if p.len() < one.len() {
+                let _ = write!(cell, " [{} of {}]", p.len(), one.len());
+            }
+            let _ = write!(line, " {cell} |");
+        }
+        let _ = writeln!(md, "{head}\n{rule}\n{line}\n");
+    }
+    let mut head = "| shape | σ | points | true σ | σ auto | ÷ true |".to_string();
+    let mut rule = "|---|---:|---:|---:|---:|---:|".to_string();
+    for &m in &methods {
+        let _ = write!(head, " {} |", m.name());
+        rule.push_str("---:|");
+    }
+    let _ = writeln!(md, "**Every row**\n\n{head}\n{rule}");
+    for &shape in &shapes {
+        for r in rows.iter().filter(|r| r.shape == shape) {
+            let mut line = format!(
+                "| {} | {} | {} | {} | {} | {} |",
+                r.shape,
+                noise_label(r.noise_pct),
+                r.points,
+                sig3(r.sigma),
+                r.estimate
+                    .as_ref()
+                    .map_or("failed".to_string(), |e| sig3(*e)),
+                r.ratio().map_or("—".to_string(), |x| format!("{x:.2}"))
+            );
+            for &m in &methods {
+                let cell = match (r.metric(m, p2m), r.metric(m, chamfer)) {
+                    (Some(p), Some(c)) => format!("{} ({})", sig3(p), sig3(c)),
+                    _ => "failed".to_string(),
+                };
+                let _ = write!(line, " {cell} |");
+            }
+            let _ = writeln!(md, "{line}");
+        }
+    }
+    md.push('\n');
+    let failures: Vec<String> = rows
+        .iter()
+        .flat_map(|r| {
+            let estimate = r
+                .estimate
+                .as_ref()
+                .err()
+                .map(|e| format!("{} {}: σ auto: {e}", r.shape, noise_label(r.noise_pct)));
+            estimate.into_iter().chain(r.cells.iter().filter_map(|c| {
+                c.result.as_ref().err().map(|e| {
+                    format!(
+                        "{} {}: {}: {e}",
+                        r.shape,
+                        noise_label(r.noise_pct),
+                        c.method.name()
+                    )
+                })
+            }))
+        })
+        .collect();
+    if !failures.is_empty() {
+        let _ = writeln!(md, "Failures:\n");
+        for f in failures {
+            let _ = writeln!(md, "- {f}");
+        }
+        md.push('\n');
+    }
+}
+
 /// The main table's rows: every shape, noise level, view set and mis-registration.
 fn main_rows(opts: &Options, runner: &Runner, root: &Path) -> Result<(Vec<Row>, Vec<PointCount>)> {
     let wanted = |noise: f64, m: Misreg| {
@@ -2279,10 +2770,10 @@ fn main() -> Result<()> {
     let load_start = load_average();
     let commit = git_commit(root);
 
-    let (rows, point_counts) = if opts.only_warp {
-        (Vec::new(), Vec::new())
-    } else {
+    let (rows, point_counts) = if opts.main_table() {
         main_rows(&opts, &runner, root)?
+    } else {
+        (Vec::new(), Vec::new())
     };
     let synthetic_s = start.elapsed().as_secs_f64();
     let warp = if opts.warp_rows {
@@ -2291,7 +2782,13 @@ fn main() -> Result<()> {
         Vec::new()
     };
     let warp_s = start.elapsed().as_secs_f64() - synthetic_s;
-    let bunny = if opts.real_bunny && !opts.only_warp {
+    let clouds = if opts.unstructured_rows {
+        cloud_rows(&opts, &runner, root)?
+    } else {
+        Vec::new()
+    };
+    let cloud_s = start.elapsed().as_secs_f64() - synthetic_s - warp_s;
+    let bunny = if opts.real_bunny && opts.main_table() {
         let row = real_bunny(&opts, &runner, root)?;
         eprintln!("{}", progress_line(1, 1, &row, row.seconds));
         Some(row)
@@ -2300,9 +2797,10 @@ fn main() -> Result<()> {
     };
     let elapsed_s = start.elapsed().as_secs_f64();
     eprintln!(
-        "main rows {:.1} min, warp rows {:.1} min, all {:.1} min",
+        "main rows {:.1} min, warp rows {:.1} min, unstructured rows {:.1} min, all {:.1} min",
         synthetic_s / 60.0,
         warp_s / 60.0,
+        cloud_s / 60.0,
         elapsed_s / 60.0
     );
 
@@ -2314,14 +2812,15 @@ fn main() -> Result<()> {
         elapsed_s,
         synthetic_s,
         warp_s,
+        cloud_s,
         load_start,
         commit,
         intro: existing_intro(opts.out.as_deref())
-            .or_else(|| (!opts.only_warp).then(|| DEFAULT_INTRO.to_string())),
+            .or_else(|| opts.main_table().then(|| DEFAULT_INTRO.to_string())),
         appendix: existing_block(opts.out.as_deref(), APPENDIX_BEGIN, APPENDIX_END),
         point_counts,
     };
-    let md = render(&header, &rows, &warp, bunny.as_ref());
+    let md = render(&header, &rows, &warp, &clouds, bunny.as_ref());
     match &opts.out {
         Some(path) => {
             std::fs::write(path, md).with_context(|| format!("cannot write {}", path.display()))?
