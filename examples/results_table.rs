@@ -659,6 +659,7 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
                 }
             }
             "fusion.cutoff" => p.fusion.cutoff = parse_num(k, v)?,
+            "fusion.incidence" => p.fusion.incidence = parse_bool(k, v)?,
             "registration" => p.registration = parse_registration(k, v)?,
             _ => bail!("--set: unknown key '{k}' (see --help for the keys)"),
         }

@@ -211,6 +211,9 @@ pub struct FusionParams {
     /// `robust`: Tukey cutoff in units of the scale; a height further than this from the
     /// estimate gets weight 0. In [1, 20]. Default 4.685 (95 % efficiency at a normal law).
     pub cutoff: f64,
+    /// Weigh each scan's height by the cosine between its viewing direction and the
+    /// point's normal (VRIP's incidence weight). Default `false`.
+    pub incidence: bool,
 }
 
 /// Refinement of the scans against each other before the flow.
@@ -301,6 +304,7 @@ impl Default for Params {
                 mode: FusionMode::Robust,
                 scale: DisagreementScale::Auto,
                 cutoff: 4.685,
+                incidence: false,
             },
             registration: RegistrationMode::Auto,
         }

@@ -147,6 +147,16 @@ pub struct PhaseTimings {
     pub iterations_s: f64,
 }
 
+/// How `noise_sigma: auto` measured a scan's noise (`docs/sigma.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SigmaMethod {
+    /// Depth residuals along the rays from the scan's sensor position.
+    Rays,
+    /// Residuals along local PCA normals in 3D neighbourhoods (no usable sensor).
+    Normals,
+}
+
 /// Everything the driver measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct DenoiseReport {
@@ -168,6 +178,13 @@ pub struct DenoiseReport {
     /// them (no registration applied), so a caller need not measure it again.
     #[serde(skip)]
     pub input_inter_scan: Option<InterScan>,
+    /// The job is one unstructured cloud (one scan, no plausible sensor position): σ
+    /// `auto` came from 3D neighbourhoods and the points move along their normals.
+    pub unstructured: bool,
+    /// Per scan, how σ `auto` was estimated: `rays` (depth residuals in the sensor's ray
+    /// space) or `normals` (residuals along local PCA normals: unstructured or merged
+    /// clouds, scans that fail the single-view test). Empty with σ given.
+    pub sigma_method: Vec<SigmaMethod>,
     /// Per-scan σ estimates (only with `auto`).
     pub sigma_per_scan: Vec<Option<f64>>,
     /// Channel weights `ω_c` used in `consensus`.
@@ -220,6 +237,7 @@ struct Setup {
     disagreement: f64,
     registration: Option<RegistrationReport>,
     sigma_per_scan: Vec<Option<f64>>,
+    sigma_method: Vec<SigmaMethod>,
     line_of_sight: Vec<bool>,
     scales: Scales,
     offsets: Vec<usize>,
@@ -286,6 +304,17 @@ fn setup(
             }
         })
         .collect();
+    let sigma_method = single_view.as_ref().map_or_else(Vec::new, |v| {
+        v.iter()
+            .map(|&single| {
+                if single {
+                    SigmaMethod::Rays
+                } else {
+                    SigmaMethod::Normals
+                }
+            })
+            .collect()
+    });
     timings.sigma_s = clock.elapsed().as_secs_f64();
 
     // Refinement of the scans against each other: the rest of the job sees the corrected
@@ -391,6 +420,7 @@ fn setup(
         disagreement,
         registration,
         sigma_per_scan,
+        sigma_method,
         line_of_sight,
         scales,
         offsets,
@@ -428,6 +458,7 @@ pub fn denoise(
         disagreement,
         registration,
         sigma_per_scan,
+        sigma_method,
         line_of_sight,
         scales,
         offsets,
@@ -507,6 +538,8 @@ pub fn denoise(
             input_inter_scan,
             weights: flow_weights,
             line_of_sight,
+            unstructured: is_unstructured(scans),
+            sigma_method,
             sigma_per_scan,
             scales,
             neighbor_entries: lists.entries(),
@@ -573,6 +606,15 @@ fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
     (Vector3::from(sensor) - centre).norm() >= SENSOR_DISTANCE * diagonal
 }
 
+/// Whether the job is one unstructured cloud: a single scan whose sensor position (its
+/// pose's translation; the origin without a pose) is not placed like a range sensor's
+/// ([`sensor_placed_apart`]). Such a cloud gets the 3D noise estimator and moves along the
+/// normal (`DenoiseReport::unstructured`). Registered sets keep their poses as sensors: the
+/// Stanford scans fail the placement test but are range images along their frame's z axis.
+fn is_unstructured(scans: &[ScanInput<'_>]) -> bool {
+    matches!(scans, [s] if !sensor_placed_apart(s.sensor, s.points))
+}
+
 /// Smallest sensor distance, in bounding-box diagonals, for `direction: auto`.
 const SENSOR_DISTANCE: f64 = 0.75;
 
@@ -605,11 +647,19 @@ fn estimate_sigma(
     let mut pooled = Vec::new();
     let mut per_scan = Vec::with_capacity(scans.len());
     let mut single = Vec::with_capacity(scans.len());
+    let unstructured = is_unstructured(scans);
     for (s, index) in scans.iter().zip(indexes) {
         let sample: Vec<usize> =
             noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
-        let residuals = ray_residuals(s);
-        let single_view = noise::single_view(&residuals);
+        // An unstructured cloud has no ray space: its "sensor" (the origin of an identity
+        // pose) may sit inside the object, where every direction meets one surface and the
+        // single-view test passes on rays that graze thin parts.
+        let residuals = if unstructured {
+            Vec::new()
+        } else {
+            ray_residuals(s)
+        };
+        let single_view = !unstructured && noise::single_view(&residuals);
         single.push(single_view);
         let mut kept = if !single_view {
             // No usable ray space (a merged cloud, a wrong sensor position): residuals
@@ -759,6 +809,9 @@ struct Flow {
     sensors: Vec<Vector3<f64>>,
     /// Per scan: move its points along their line of sight (resolved `flow.direction`).
     line_of_sight: Vec<bool>,
+    /// Per scan without a usable sensor position: its frame's z axis in the world frame,
+    /// the viewing direction of a scanner with parallel rays (`fusion.incidence`).
+    view_axes: Vec<Vector3<f64>>,
     weights: Vec<f64>,
     /// Splat bandwidth per scan: the scan's sample spacing `r_kmin(c) · √(π / k_min)`.
     bandwidth: Vec<f64>,
@@ -867,6 +920,10 @@ impl Flow {
             fusion_scale: if robust { sigma.max(disagreement) } else { 0.0 },
             sensors: scans.iter().map(|s| Vector3::from(s.sensor)).collect(),
             line_of_sight: line_of_sight.to_vec(),
+            view_axes: scans
+                .iter()
+                .map(|s| Vector3::from([0, 1, 2].map(|r| s.rotation[r][2])))
+                .collect(),
             weights: scans
                 .iter()
                 .zip(sigma_per_scan)
@@ -888,6 +945,18 @@ impl Flow {
                 .map(|r| (r * (std::f64::consts::PI / k_min).sqrt()).max(1e-12 * radius))
                 .collect(),
         }
+    }
+
+    /// |cos| of the angle between scan `c`'s viewing direction at `p` and `normal`
+    /// (VRIP's weight), at least 0.05: the ray from its sensor where that is known, else
+    /// its frame's z axis.
+    fn incidence_cos(&self, c: usize, p: &Vector3<f64>, normal: &Vector3<f64>) -> f64 {
+        let view = if self.line_of_sight[c] {
+            (p - self.sensors[c]).try_normalize(0.0)
+        } else {
+            Some(self.view_axes[c])
+        };
+        view.map_or(1.0, |v| v.dot(normal).abs().max(0.05))
     }
 
     fn run(
@@ -1264,12 +1333,15 @@ impl Flow {
                     } else {
                         0.0
                     };
-                    let wgt = self.weights[c]
+                    let mut wgt = self.weights[c]
                         * if quadric_heights {
                             s.count[c] as f64
                         } else {
                             1.0
                         };
+                    if self.params.fusion.incidence {
+                        wgt *= self.incidence_cos(c, &p, &est.normal);
+                    }
                     num += wgt * (h + step);
                     den += wgt;
                     s.fuse_h.push(h);
@@ -1682,6 +1754,43 @@ mod tests {
 mod direction_tests {
     use super::*;
     use crate::params::NoiseSigma;
+
+    /// One cloud with no sensor (a noisy sphere around the origin, the origin of its
+    /// identity pose inside it) is unstructured: σ from 3D neighbourhoods, normal moves.
+    /// Two scans, or one with a sensor placed apart, are not.
+    #[test]
+    fn a_single_cloud_without_a_sensor_is_unstructured() {
+        let cloud = crate::lab::cloud::noisy_cloud("sphere", 6000, 0.01, 3).unwrap();
+        let mut params = Params::default();
+        params.flow.iterations = 0;
+        let scan = |sensor: [f64; 3]| ScanInput {
+            name: "cloud",
+            points: &cloud.points,
+            sensor,
+            rotation: IDENTITY_ROTATION,
+            weight: None,
+            sigma: None,
+        };
+        let out = denoise(&[scan([0.0; 3])], &[0], &params, &Silent).unwrap();
+        let r = &out.report;
+        assert!(r.unstructured);
+        assert_eq!(r.sigma_method, vec![SigmaMethod::Normals]);
+        assert_eq!(r.line_of_sight, vec![false]);
+        let ratio = r.sigma / cloud.sigma_abs;
+        assert!((0.85..=1.15).contains(&ratio), "σ auto / truth {ratio}");
+
+        // Two such clouds are a registered set: the poses stay the sensors.
+        let two = [scan([0.0; 3]), scan([0.0; 3])];
+        let r = denoise(&two, &[0], &params, &Silent).unwrap().report;
+        assert!(!r.unstructured);
+        // A sensor 10 radii away is placed apart: not unstructured (it fails the
+        // single-view test, a closed surface seen front and back, and falls back to normals).
+        let r = denoise(&[scan([10.0, 0.0, 0.0])], &[0], &params, &Silent)
+            .unwrap()
+            .report;
+        assert!(!r.unstructured);
+        assert_eq!(r.sigma_method, vec![SigmaMethod::Normals]);
+    }
 
     #[test]
     fn line_of_sight_moves_along_the_ray_and_normal_along_the_normal() {

@@ -187,6 +187,17 @@ impl RunReport {
                     if let Some(line) = registration_line(d.registration.as_ref()) {
                         let _ = writeln!(s, "  {line}");
                     }
+                    if d.unstructured {
+                        let _ = writeln!(
+                            s,
+                            "  unstructured cloud (one scan, no plausible sensor position): {}moves along the normals",
+                            if d.sigma_estimated {
+                                "σ from 3D neighbourhoods, "
+                            } else {
+                                ""
+                            }
+                        );
+                    }
                     if d.noiseless {
                         let _ = writeln!(
                             s,

@@ -486,7 +486,7 @@ const PARAM_KEYS: &[&str] = &[
     "fusion",
     "registration",
 ];
-const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff"];
+const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff", "incidence"];
 const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas"];
 const GRID_KEYS: &[&str] = &["size", "window", "interpolation"];
 const FLOW_KEYS: &[&str] = &[
@@ -924,6 +924,15 @@ impl Checker {
                     "fusion.cutoff",
                     Checker::read_f64,
                     |p, v| p.fusion.cutoff = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "incidence",
+                    "fusion.incidence",
+                    Checker::read_bool,
+                    |p, v| p.fusion.incidence = v,
                 );
             }
         }
