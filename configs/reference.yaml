@@ -51,7 +51,8 @@ jobs:                             # required, at least one
         quaternion: [0.0, 0.0, 0.0, 1.0]
     denoise: all                  # all | list of scan names and/or 0-based indices into the job's scans
     params: {}                    # optional, same keys as the top-level params; overrides them for this job
-    output:                       # required; at least one of merged and per_scan_dir
+    output:                       # required; at least one of merged, per_scan_dir and poses
       merged: out/reference/denoised.ply   # all denoised target points, world frame
       per_scan_dir: out/reference/scans    # one <scan name>.ply per target scan, in its sensor frame
       ascii: false                # write ASCII PLY instead of binary little endian
+      poses: out/reference/poses.yaml      # optional: this job's scans as a config, each pose corrected by the registration's rigid part (input poses when none was applied)

@@ -942,6 +942,49 @@ mod tests {
         );
         let _ = clean;
         assert!(rep.scans[0].rms_move > 0.01 && rep.applied, "{rep:?}");
+        // The composed rigid motion maps every input point to its corrected position, and
+        // it is a rotation.
+        for (c, sc) in rep.scans.iter().enumerate() {
+            let r = sc.rigid.matrix();
+            assert!((r.transpose() * r - Matrix3::identity()).abs().max() < 1e-14);
+            assert!((r.determinant() - 1.0).abs() < 1e-14);
+            for (p, q) in scans[c].iter().zip(&out[c]) {
+                let d = (Vector3::from(sc.rigid.apply(p)) - Vector3::from(*q)).norm();
+                assert!(d < 1e-14, "scan {c}: {d:e}");
+            }
+            assert_eq!(sc.warp_rms, 0.0);
+            assert!((sc.rotation_deg - sc.rigid.angle_deg()).abs() < 1e-12);
+        }
+        let rel: Vec<f64> = (1..4)
+            .map(|c| {
+                let r = rep.scans[0].rigid.matrix() * rep.scans[c].rigid.matrix().transpose();
+                (0.5 * (r.trace() - 1.0))
+                    .clamp(-1.0, 1.0)
+                    .acos()
+                    .to_degrees()
+            })
+            .collect();
+        // Relative to each other scan, scan 0 is turned back by its 0.5° (what all scans
+        // share is the gauge's).
+        assert!(rel.iter().all(|a| (a - 0.5).abs() < 0.02), "{rel:?}");
+        // rigid_warp: the rigid part and the warp together make the correction.
+        let (out, rep) = register(
+            &geo,
+            RegistrationMode::RigidWarp,
+            &RegistrationOptions::default(),
+        );
+        for (c, sc) in rep.scans.iter().enumerate() {
+            let sum: f64 = scans[c]
+                .iter()
+                .zip(&out[c])
+                .map(|(p, q)| (Vector3::from(sc.rigid.apply(p)) - Vector3::from(*q)).norm_squared())
+                .sum();
+            let rms = (sum / scans[c].len() as f64).sqrt();
+            assert!(
+                (rms - sc.warp_rms).abs() <= 1e-12 * rms.max(1e-3),
+                "scan {c}"
+            );
+        }
     }
 
     /// `auto` takes the model that explains the overlaps better: rigid for a rigidly moved scan.
