@@ -997,31 +997,42 @@ fn poses_config<'a>(
         matches!(r.mode, RegistrationMode::Warp | RegistrationMode::RigidWarp)
     };
     let refined = reg.is_some_and(|r| r.applied && rigid_part(r));
-    let (status, what) = match reg {
+    // (status, the header's sentence, the report's summary)
+    let input = "input poses, unchanged";
+    let (status, what, short) = match reg {
         None => (
             format!("registration: {}", not_run(params, scans.len(), report.noiseless)),
             "No registration ran: the poses below are the input poses, unchanged".to_string(),
+            format!("{input} (no registration ran)"),
         ),
         Some(r) if !r.applied => (
             format!(
                 "registration: {}, refused ({})",
-                if r.tried.is_empty() { model(r) } else { asked.to_string() },
+                if r.tried.is_empty() {
+                    model(r)
+                } else {
+                    asked.to_string()
+                },
                 refusal(r)
             ),
             "The registration was refused: the poses below are the input poses, unchanged"
                 .to_string(),
+            format!("{input} (the registration was refused)"),
         ),
         Some(r) if !rigid_part(r) => (
             format!("registration: {}, applied", model(r)),
             "A warp is no rigid motion and cannot be a pose: the poses below are the input poses, unchanged (each scan's warp RMS in a comment)".to_string(),
+            format!("{input} (a warp cannot be a pose)"),
         ),
         Some(r) if warp_part(r) => (
             format!("registration: {}, applied", model(r)),
             "The poses below hold only the rigid part of the correction (new pose = rigid correction ∘ input pose); the warp (each scan's RMS in a comment) cannot be a pose".to_string(),
+            "refined poses, the rigid part only (new pose = rigid correction ∘ input pose; the warp cannot be a pose)".to_string(),
         ),
         Some(r) => (
             format!("registration: {}, applied", model(r)),
             "The poses below are the refined poses: the registration's rigid correction composed with each input pose (new pose = correction ∘ input pose)".to_string(),
+            "refined poses (new pose = rigid correction ∘ input pose)".to_string(),
         ),
     };
     let out_dir = poses::output_folder(path);
@@ -1093,7 +1104,7 @@ fn poses_config<'a>(
         per_scan: spec.output.per_scan_dir.is_some(),
         ascii: spec.output.ascii,
     };
-    let note = format!("poses config ({status}): {what}");
+    let note = format!("poses config ({status}): {short}");
     (
         config,
         PosesOutput {

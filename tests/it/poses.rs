@@ -188,15 +188,55 @@ fn check_refined(set: &SynthSet, input: &JobSpec, poses: &Path, merged: &Path) -
                 .collect::<Vec<_>>()
         })
         .collect();
-    let scale = set.bounding_sphere.1;
+    // 1e-9 of the set's size, plus the rounding of survey coordinates.
+    let far = corrected
+        .iter()
+        .flatten()
+        .fold(0.0, |m: f64, v| m.max(v.abs()));
+    let tol = 1e-9 * set.bounding_sphere.1 + 1e-12 * far;
     let d = max_diff(&direct, &corrected);
-    assert!(d < 1e-9 * scale, "written poses vs corrected points: {d:e}");
+    assert!(d < tol, "written poses vs corrected points: {d:e}");
     // And so does a run of the written config without registration.
     let again = rerun_without_registration(poses, set);
     let d = max_diff(&again, &corrected);
-    assert!(d < 1e-9 * scale, "rerun vs corrected points: {d:e}");
+    assert!(d < tol, "rerun vs corrected points: {d:e}");
     assert_nearer(set, input, &written);
     written
+}
+
+/// The same set at survey coordinates: every pose (written and true) moved by `offset`.
+fn shifted(mut set: SynthSet, offset: [f64; 3]) -> SynthSet {
+    for s in &mut set.scans {
+        s.written_pose.translation += Vector3::from(offset);
+        s.true_pose.translation += Vector3::from(offset);
+    }
+    set
+}
+
+/// At survey coordinates (the job computes in a local frame, world − origin), the written
+/// poses still reproduce the corrected points.
+#[test]
+fn survey_coordinates_keep_the_correction_exact() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = shifted(
+        synth(dir.path(), Some((1.0, 0.025)), None, 5),
+        [512_345.25, -3_100_007.5, 120.125],
+    );
+    let config = write_config(
+        &set,
+        dir.path(),
+        &params(&set, "rigid"),
+        "{ merged: out/merged.ply, poses: out/poses.yaml }",
+    );
+    let report = run(&config);
+    assert_eq!(report["denoise"]["registration"]["applied"], true);
+    assert_ne!(report["origin"][1], 0.0);
+    check_refined(
+        &set,
+        &job(&config),
+        &dir.path().join("out/poses.yaml"),
+        &dir.path().join("out/merged.ply"),
+    );
 }
 
 /// A rigidly mis-registered set, `registration: rigid`: the written poses are the applied
