@@ -98,6 +98,7 @@ pub struct ResidualScratch {
     ys: Vec<f64>,
     hs: Vec<f64>,
     es: Vec<f64>,
+    relative: Vec<Vector3<f64>>,
 }
 
 /// A least-squares quadric `h = a₀ + a₁x + a₂y + a₃x² + a₄xy + a₅y²`, seen from the origin.
@@ -470,6 +471,196 @@ pub fn normal_sigma(residuals: &mut [f64], k: usize) -> Option<f64> {
     sigma_of(residuals).map(|s| s * normal_scale(k))
 }
 
+// Unstructured clouds: no sensor, so residuals along the normal in 3D neighbourhoods, with
+// each point's own sheet found first (a thin wall's far side sits within one sample
+// spacing, inside every neighbourhood; `docs/sigma.md`, "Unstructured clouds").
+
+/// Neighbours per [`CloudPlane`] and [`cloud_residual`], the point itself not counted.
+pub const CLOUD_NEIGHBORS: usize = 24;
+
+/// The sheet plane minimises the distance of its `CLOUD_RANK`-th closest neighbour (a
+/// third of them: least-median-of-squares style, so a sheet holding a third of the
+/// neighbourhood wins over a plane between two sheets).
+const CLOUD_RANK: usize = 8;
+
+/// Random triples of neighbours tried per point for the sheet plane.
+const CLOUD_TRIPLES: usize = 60;
+
+/// First pass: neighbours within this many rank distances of the sheet plane are fitted.
+const CLOUD_RANK_INLIERS: f64 = 3.75;
+
+/// Second pass: neighbours within this many first-pass σ of the sheet plane are fitted.
+const CLOUD_SIGMA_INLIERS: f64 = 2.5;
+
+/// Above this ratio of the first-pass σ to the median nearest-neighbour distance on the
+/// sheet the second pass is taken: the first pass's tight, local inlier band then cuts
+/// into the noise itself (0.74–0.81 of the truth on a sphere and a torus at 3 %), while at
+/// lower ratios the second pass's band reaches a thin part's far side (a 4 % plate at 1 %
+/// noise: 1.49 against 1.08). Chosen on trimesh-made test clouds, checked on the
+/// built-in shapes of `results_table --only-unstructured`.
+const CLOUD_DENSE_NOISE: f64 = 0.65;
+
+/// Seed of the sheet planes' random triples (mixed with the point index).
+const CLOUD_SEED: u64 = 0x5EED_C10D;
+
+/// One sampled point's sheet: the plane `n · (q − p) = offset` through its own side of
+/// the neighbourhood, and the distance of the [`CLOUD_RANK`]-th neighbour from it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CloudPlane {
+    /// Unit normal.
+    pub normal: Vector3<f64>,
+    /// Plane offset from the point along the normal.
+    pub offset: f64,
+    /// Distance of the rank neighbour.
+    pub rank_distance: f64,
+    /// Distance to the nearest neighbour on the sheet (within the first pass's band).
+    pub nearest: f64,
+}
+
+/// The sheet plane of point `i` from [`CLOUD_TRIPLES`] random triples of its
+/// [`CLOUD_NEIGHBORS`] nearest neighbours (seeded by `i`: deterministic); `None` when the
+/// neighbours are degenerate (collinear, coincident).
+pub fn cloud_plane(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    i: usize,
+    scratch: &mut ResidualScratch,
+) -> Option<CloudPlane> {
+    cloud_neighbours(index, points, i, scratch);
+    let q = &scratch.relative;
+    let k = q.len();
+    if k < CLOUD_RANK + 3 {
+        return None;
+    }
+    let mut rng = crate::synthetic::Rng::new(crate::normals::point_seed(CLOUD_SEED, i as u64, 0));
+    let mut best: Option<CloudPlane> = None;
+    let dist = &mut scratch.es;
+    for _ in 0..CLOUD_TRIPLES {
+        let a = (rng.next_u64() % k as u64) as usize;
+        let b = (rng.next_u64() % k as u64) as usize;
+        let c = (rng.next_u64() % k as u64) as usize;
+        if a == b || b == c || a == c {
+            continue;
+        }
+        let Some(n) = (q[b] - q[a]).cross(&(q[c] - q[a])).try_normalize(1e-300) else {
+            continue;
+        };
+        let offset = n.dot(&q[a]);
+        dist.clear();
+        dist.extend(q.iter().map(|v| (n.dot(v) - offset).abs()));
+        let (_, &mut rank_distance, _) =
+            dist.select_nth_unstable_by(CLOUD_RANK - 1, f64::total_cmp);
+        if best.is_none_or(|b| rank_distance < b.rank_distance) {
+            best = Some(CloudPlane {
+                normal: n,
+                offset,
+                rank_distance,
+                nearest: 0.0,
+            });
+        }
+    }
+    // The spacing on the point's own sheet: a thin part's far side is often nearer.
+    let mut best = best?;
+    let band = CLOUD_RANK_INLIERS * best.rank_distance;
+    best.nearest = q
+        .iter()
+        .filter(|v| (best.normal.dot(v) - best.offset).abs() < band)
+        .map(|v| v.norm())
+        .fold(f64::INFINITY, f64::min);
+    best.nearest.is_finite().then_some(best)
+}
+
+/// Point `i`'s residual along its sheet's normal against a guarded quadric fitted to the
+/// neighbours within `band` of the sheet plane (the point left out), leverage-corrected:
+/// distributed as the noise along the normal. `None` where the fit's guard fails.
+pub fn cloud_residual(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    i: usize,
+    plane: &CloudPlane,
+    band: f64,
+    scratch: &mut ResidualScratch,
+) -> Option<f64> {
+    let p = Vector3::from(points[i]);
+    cloud_neighbours(index, points, i, scratch);
+    let frame = LocalFrame::from_normal(p, plane.normal);
+    // A noiseless sheet has rank distance 0: keep what lies on the plane to rounding.
+    let reach = scratch
+        .relative
+        .iter()
+        .map(|d| d.norm())
+        .fold(0.0, f64::max);
+    let band = band.max(1e-9 * reach);
+    let (xs, ys, hs) = (&mut scratch.xs, &mut scratch.ys, &mut scratch.hs);
+    xs.clear();
+    ys.clear();
+    hs.clear();
+    let mut radius_sq: f64 = 0.0;
+    for d in &scratch.relative {
+        let (x, y, h) = frame.to_local(&(p + d));
+        if (h - plane.offset).abs() < band {
+            xs.push(x);
+            ys.push(y);
+            hs.push(h);
+            radius_sq = radius_sq.max(x * x + y * y);
+        }
+    }
+    let fit = local_fit(xs, ys, hs, radius_sq.sqrt())?;
+    Some(-fit.centre / (1.0 + fit.leverage).sqrt())
+}
+
+/// The [`CLOUD_NEIGHBORS`] nearest neighbours of point `i` (itself left out) relative to
+/// it, into `scratch.relative`.
+fn cloud_neighbours(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    i: usize,
+    scratch: &mut ResidualScratch,
+) {
+    let p = Vector3::from(points[i]);
+    scratch.found.clear();
+    index.nearest(&points[i], CLOUD_NEIGHBORS + 1, &mut scratch.found);
+    scratch.relative.clear();
+    scratch.relative.extend(
+        scratch
+            .found
+            .iter()
+            .filter(|&&(j, _)| j as usize != i)
+            .take(CLOUD_NEIGHBORS)
+            .map(|&(j, _)| Vector3::from(points[j as usize]) - p),
+    );
+}
+
+/// σ of an unstructured cloud from its sampled points' sheet planes (`planes`, one per
+/// sample, `None` where degenerate) and `residual(plane, band)`: first pass with each
+/// point's own band ([`CLOUD_RANK_INLIERS`] rank distances), then, where the noise is
+/// dense against the spacing ([`CLOUD_DENSE_NOISE`]), a second with a common band of
+/// [`CLOUD_SIGMA_INLIERS`] first-pass σ. Returns the chosen pass's residuals (for
+/// pooling) or `None` when there are none.
+pub fn cloud_residuals(
+    planes: &[Option<CloudPlane>],
+    residual: impl Fn(usize, &CloudPlane, f64) -> Option<f64> + Sync,
+) -> Option<Vec<f64>> {
+    use rayon::prelude::*;
+    let pass = |band: &(dyn Fn(&CloudPlane) -> f64 + Sync)| -> Vec<f64> {
+        planes
+            .par_iter()
+            .enumerate()
+            .filter_map(|(k, pl)| pl.as_ref().and_then(|pl| residual(k, pl, band(pl))))
+            .collect()
+    };
+    let first = pass(&|pl| CLOUD_RANK_INLIERS * pl.rank_distance);
+    let s1 = sigma_of(&mut first.clone())?;
+    let mut nearest: Vec<f64> = planes.iter().flatten().map(|p| p.nearest).collect();
+    let spacing = crate::interscan::median(&mut nearest);
+    if spacing > 0.0 && s1 / spacing < CLOUD_DENSE_NOISE {
+        return Some(first);
+    }
+    let band = CLOUD_SIGMA_INLIERS * s1;
+    let second = pass(&|_| band);
+    (!second.is_empty()).then_some(second)
+}
+
 /// Indices of at most `max` points of a scan of `len`, evenly strided (deterministic).
 pub fn sample_indices(len: usize, max: usize) -> impl Iterator<Item = usize> {
     let step = len.div_ceil(max.max(1)).max(1);
@@ -670,5 +861,68 @@ mod tests {
         assert_eq!(view.len(), 101);
         assert!(view.residual(100, RAY_NEIGHBORS, &mut scratch).is_none());
         assert!(view.residual(55, RAY_NEIGHBORS, &mut scratch).is_some());
+    }
+
+    /// σ of an unstructured cloud by the sheet-plane estimator (what the pipeline runs).
+    fn cloud_sigma(points: &[[f64; 3]]) -> f64 {
+        let index = ScanIndex::build(points).unwrap();
+        let sample: Vec<usize> = sample_indices(points.len(), 20_000).collect();
+        let mut scratch = ResidualScratch::default();
+        let planes: Vec<Option<CloudPlane>> = sample
+            .iter()
+            .map(|&i| cloud_plane(&index, points, i, &mut scratch))
+            .collect();
+        let mut r = cloud_residuals(&planes, |k, plane, band| {
+            let mut scratch = ResidualScratch::default();
+            cloud_residual(&index, points, sample[k], plane, band, &mut scratch)
+        })
+        .unwrap();
+        sigma_of(&mut r).unwrap()
+    }
+
+    /// The previous estimator on the same cloud: residuals along the PCA normal.
+    fn normal_estimate(points: &[[f64; 3]]) -> f64 {
+        let index = ScanIndex::build(points).unwrap();
+        let k = residual_neighbors(16);
+        let mut scratch = ResidualScratch::default();
+        let mut r: Vec<f64> = sample_indices(points.len(), 20_000)
+            .filter_map(|i| normal_residual(&index, points, i, k, &mut scratch))
+            .collect();
+        normal_sigma(&mut r, k).unwrap()
+    }
+
+    /// A plate 4 % of its radius thick at 1 % noise: both faces sit within one sample
+    /// spacing of every point, and the PCA-normal residuals measure the thickness (2.6 σ);
+    /// the sheet planes keep each point's own face. A sphere stays right too.
+    #[test]
+    fn thin_plate_sigma_comes_from_its_own_face() {
+        for (shape, seed) in [("plate", 1), ("sphere", 2)] {
+            let cloud = crate::lab::cloud::noisy_cloud(shape, 10_000, 0.01, seed).unwrap();
+            let ratio = cloud_sigma(&cloud.points) / cloud.sigma_abs;
+            assert!(
+                (0.85..=1.15).contains(&ratio),
+                "{shape}: σ auto / truth {ratio}"
+            );
+            if shape == "plate" {
+                let before = normal_estimate(&cloud.points) / cloud.sigma_abs;
+                assert!(
+                    before > 2.0,
+                    "the PCA-normal estimate on the plate: {before}"
+                );
+            }
+        }
+    }
+
+    /// Exact samples of a plane (no noise) give σ = 0, not a failure.
+    #[test]
+    fn noiseless_cloud_gives_zero() {
+        let mut pts = Vec::new();
+        for i in 0..40 {
+            for j in 0..40 {
+                let (x, y) = (i as f64 * 0.01 + 0.003 * (j % 3) as f64, j as f64 * 0.01);
+                pts.push([x, y, 0.2 * x - 0.1 * y]);
+            }
+        }
+        assert!(cloud_sigma(&pts) < 1e-12);
     }
 }

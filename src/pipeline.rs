@@ -661,19 +661,22 @@ fn estimate_sigma(
         };
         let single_view = !unstructured && noise::single_view(&residuals);
         single.push(single_view);
-        let mut kept = if !single_view {
-            // No usable ray space (a merged cloud, a wrong sensor position): residuals
-            // along the PCA normal, leverage-corrected.
-            let scale = noise::normal_scale(k);
-            sample
+        let mut kept = if unstructured {
+            let planes: Vec<Option<noise::CloudPlane>> = sample
                 .par_iter()
                 .map_init(noise::ResidualScratch::default, |scratch, &i| {
-                    noise::normal_residual(index, s.points, i, k, scratch).map(|r| r * scale)
+                    noise::cloud_plane(index, s.points, i, scratch)
                 })
-                .collect::<Vec<_>>()
-                .into_iter()
-                .flatten()
-                .collect()
+                .collect();
+            noise::cloud_residuals(&planes, |k, plane, band| {
+                let mut scratch = noise::ResidualScratch::default();
+                noise::cloud_residual(index, s.points, sample[k], plane, band, &mut scratch)
+            })
+            .unwrap_or_else(|| normal_residuals(s, index, &sample, k))
+        } else if !single_view {
+            // No usable ray space (a merged cloud, a wrong sensor position): residuals
+            // along the PCA normal, leverage-corrected.
+            normal_residuals(s, index, &sample, k)
         } else {
             noise::kept_residuals(&residuals)
         };
@@ -684,6 +687,21 @@ fn estimate_sigma(
         .filter(|s| *s >= 0.0 && s.is_finite())
         .ok_or(PipelineError::SigmaEstimate)?;
     Ok((sigma, per_scan, single))
+}
+
+/// [`noise::normal_residual`]s of the `sample` points with `k` neighbours,
+/// leverage-corrected ([`noise::normal_scale`]).
+fn normal_residuals(s: &ScanInput<'_>, index: &ScanIndex, sample: &[usize], k: usize) -> Vec<f64> {
+    let scale = noise::normal_scale(k);
+    sample
+        .par_iter()
+        .map_init(noise::ResidualScratch::default, |scratch, &i| {
+            noise::normal_residual(index, s.points, i, k, scratch).map(|r| r * scale)
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .flatten()
+        .collect()
 }
 
 fn compute_scales(
