@@ -487,18 +487,21 @@ const CLOUD_RANK: usize = 8;
 const CLOUD_TRIPLES: usize = 60;
 
 /// First pass: neighbours within this many rank distances of the sheet plane are fitted.
-const CLOUD_RANK_INLIERS: f64 = 3.75;
+const CLOUD_RANK_INLIERS: f64 = 5.0;
 
 /// Second pass: neighbours within this many first-pass σ of the sheet plane are fitted.
 const CLOUD_SIGMA_INLIERS: f64 = 2.5;
 
 /// Above this ratio of the first-pass σ to the median nearest-neighbour distance on the
-/// sheet the second pass is taken: the first pass's tight, local inlier band then cuts
-/// into the noise itself (0.74–0.81 of the truth on a sphere and a torus at 3 %), while at
-/// lower ratios the second pass's band reaches a thin part's far side (a 4 % plate at 1 %
-/// noise: 1.49 against 1.08). Chosen on trimesh-made test clouds, checked on the
-/// built-in shapes of `results_table --only-unstructured`.
+/// sheet the second pass is taken: the first pass's local inlier band then cuts into the
+/// noise itself (σ underestimated by a quarter on a sphere at 3 %), while at lower ratios
+/// the second pass's common band reaches a thin part's far side (a 4 % plate at 1 % noise:
+/// 1.5 × σ). Chosen on test clouds made with trimesh, checked on the built-in shapes of
+/// `results_table --only-unstructured --sigma-only` (`docs/sigma.md`).
 const CLOUD_DENSE_NOISE: f64 = 0.65;
+
+/// Refits of the best triple's plane to its rank-closest neighbours.
+const CLOUD_REFITS: usize = 2;
 
 /// Seed of the sheet planes' random triples (mixed with the point index).
 const CLOUD_SEED: u64 = 0x5EED_C10D;
@@ -559,8 +562,50 @@ pub fn cloud_plane(
             });
         }
     }
-    // The spacing on the point's own sheet: a thin part's far side is often nearer.
     let mut best = best?;
+    // Refit the plane to its rank-closest neighbours (a plane through three noisy
+    // samples tilts by about σ over their spread).
+    for _ in 0..CLOUD_REFITS {
+        dist.clear();
+        dist.extend(q.iter().map(|v| (best.normal.dot(v) - best.offset).abs()));
+        let (_, &mut cut, _) = dist.select_nth_unstable_by(CLOUD_RANK - 1, f64::total_cmp);
+        let close: Vec<&Vector3<f64>> = q
+            .iter()
+            .filter(|v| (best.normal.dot(v) - best.offset).abs() <= cut)
+            .collect();
+        let centroid = close.iter().fold(Vector3::zeros(), |a, v| a + **v) / close.len() as f64;
+        let mut cov = nalgebra::Matrix3::<f64>::zeros();
+        for v in &close {
+            let d = **v - centroid;
+            cov += d * d.transpose();
+        }
+        let eig = cov.symmetric_eigen();
+        let (imin, _) =
+            eig.eigenvalues
+                .iter()
+                .enumerate()
+                .fold(
+                    (0, f64::INFINITY),
+                    |(bi, bv), (i, &v)| if v < bv { (i, v) } else { (bi, bv) },
+                );
+        let n = eig.eigenvectors.column(imin).into_owned();
+        let offset = n.dot(&centroid);
+        dist.clear();
+        dist.extend(q.iter().map(|v| (n.dot(v) - offset).abs()));
+        let (_, &mut rank_distance, _) =
+            dist.select_nth_unstable_by(CLOUD_RANK - 1, f64::total_cmp);
+        if rank_distance < best.rank_distance {
+            best = CloudPlane {
+                normal: n,
+                offset,
+                rank_distance,
+                nearest: 0.0,
+            };
+        } else {
+            break;
+        }
+    }
+    // The spacing on the point's own sheet: a thin part's far side is often nearer.
     let band = CLOUD_RANK_INLIERS * best.rank_distance;
     best.nearest = q
         .iter()
