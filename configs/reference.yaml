@@ -35,6 +35,7 @@ params:                           # defaults for every job; a job's own `params`
     mode: robust                  # robust (Tukey biweight of all scans' heights on max(σ, scale)) | guarded (each height refused beyond 3σ of the point)
     scale: auto                   # the scans' disagreement in world units (≥ 0), or auto (measured where they overlap)
     cutoff: 4.685                 # robust: a height beyond cutoff · scale from the estimate gets weight 0, 1 to 20
+    incidence: false              # true: weigh each scan's height by |cos| of its viewing angle (VRIP)
   registration: auto              # off | rigid | warp | rigid_warp | auto (rigid or warp, whichever explains the overlaps better; applied only when it lowers their distance to ≤ 0.8)
 
 jobs:                             # required, at least one
