@@ -397,7 +397,8 @@ pub fn output_paths(spec: &JobSpec) -> Vec<PathBuf> {
     v
 }
 
-fn normalise(p: &Path) -> PathBuf {
+/// `p` absolute (against the current folder) with `.` and `..` removed lexically.
+pub(crate) fn normalise(p: &Path) -> PathBuf {
     let abs = if p.is_absolute() {
         p.to_path_buf()
     } else {

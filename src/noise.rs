@@ -684,14 +684,20 @@ fn cloud_neighbours(
 /// pooling) or `None` when there are none.
 pub fn cloud_residuals(
     planes: &[Option<CloudPlane>],
-    residual: impl Fn(usize, &CloudPlane, f64) -> Option<f64> + Sync,
+    residual: impl Fn(&mut ResidualScratch, usize, &CloudPlane, f64) -> Option<f64> + Sync,
 ) -> Option<Vec<f64>> {
     use rayon::prelude::*;
     let pass = |band: &(dyn Fn(&CloudPlane) -> f64 + Sync)| -> Vec<f64> {
         planes
             .par_iter()
             .enumerate()
-            .filter_map(|(k, pl)| pl.as_ref().and_then(|pl| residual(k, pl, band(pl))))
+            .map_init(ResidualScratch::default, |scratch, (k, pl)| {
+                pl.as_ref()
+                    .and_then(|pl| residual(scratch, k, pl, band(pl)))
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .flatten()
             .collect()
     };
     let first = pass(&|pl| CLOUD_RANK_INLIERS * pl.rank_distance);
@@ -917,9 +923,8 @@ mod tests {
             .iter()
             .map(|&i| cloud_plane(&index, points, i, &mut scratch))
             .collect();
-        let mut r = cloud_residuals(&planes, |k, plane, band| {
-            let mut scratch = ResidualScratch::default();
-            cloud_residual(&index, points, sample[k], plane, band, &mut scratch)
+        let mut r = cloud_residuals(&planes, |scratch, k, plane, band| {
+            cloud_residual(&index, points, sample[k], plane, band, scratch)
         })
         .unwrap();
         sigma_of(&mut r).unwrap()

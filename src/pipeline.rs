@@ -668,9 +668,8 @@ fn estimate_sigma(
                     noise::cloud_plane(index, s.points, i, scratch)
                 })
                 .collect();
-            noise::cloud_residuals(&planes, |k, plane, band| {
-                let mut scratch = noise::ResidualScratch::default();
-                noise::cloud_residual(index, s.points, sample[k], plane, band, &mut scratch)
+            noise::cloud_residuals(&planes, |scratch, k, plane, band| {
+                noise::cloud_residual(index, s.points, sample[k], plane, band, scratch)
             })
             .unwrap_or_else(|| normal_residuals(s, index, &sample, k))
         } else if !single_view {

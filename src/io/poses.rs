@@ -234,25 +234,8 @@ pub fn relative_path(dir: &Path, file: &Path) -> PathBuf {
 
 /// Absolute, with symbolic links resolved where the path exists, else lexically normalised.
 fn resolved(p: &Path) -> PathBuf {
-    if let Ok(c) = p.canonicalize() {
-        return c;
-    }
-    let abs = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        std::env::current_dir().unwrap_or_default().join(p)
-    };
-    let mut out = PathBuf::new();
-    for c in abs.components() {
-        match c {
-            Component::ParentDir => {
-                out.pop();
-            }
-            Component::CurDir => {}
-            other => out.push(other),
-        }
-    }
-    out
+    p.canonicalize()
+        .unwrap_or_else(|_| crate::job::normalise(p))
 }
 
 #[cfg(test)]
