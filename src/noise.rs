@@ -518,6 +518,9 @@ pub struct CloudPlane {
     pub rank_distance: f64,
     /// Distance to the nearest neighbour on the sheet (within the first pass's band).
     pub nearest: f64,
+    /// The first pass's band where the neighbourhood is two sheets ([`two_sheets`]): half
+    /// the distance between them; `None`: [`CLOUD_RANK_INLIERS`] rank distances.
+    pub band: Option<f64>,
 }
 
 /// The sheet plane of point `i` from [`CLOUD_TRIPLES`] random triples of its
@@ -559,6 +562,7 @@ pub fn cloud_plane(
                 offset,
                 rank_distance,
                 nearest: 0.0,
+                band: None,
             });
         }
     }
@@ -600,19 +604,134 @@ pub fn cloud_plane(
                 offset,
                 rank_distance,
                 nearest: 0.0,
+                band: None,
             };
         } else {
             break;
         }
     }
+    if let Some(sheet) = two_sheets(index, points, i, scratch) {
+        best = sheet;
+    }
+    cloud_neighbours(index, points, i, scratch);
+    let q = &scratch.relative;
     // The spacing on the point's own sheet: a thin part's far side is often nearer.
-    let band = CLOUD_RANK_INLIERS * best.rank_distance;
+    let band = best.band.unwrap_or(CLOUD_RANK_INLIERS * best.rank_distance);
     best.nearest = q
         .iter()
         .filter(|v| (best.normal.dot(v) - best.offset).abs() < band)
         .map(|v| v.norm())
         .fold(f64::INFINITY, f64::min);
     best.nearest.is_finite().then_some(best)
+}
+
+/// Neighbours of the wide neighbourhood ([`two_sheets`]).
+const CLOUD_WIDE_NEIGHBORS: usize = 4 * CLOUD_NEIGHBORS;
+
+/// Smallest separation of two sheets, in their pooled standard deviation along the
+/// normal, for [`two_sheets`] to split them.
+const CLOUD_SHEET_SEPARATION: f64 = 3.5;
+
+/// Largest planarity (λ₀/λ₁ of its covariance) of the wide neighbourhood for
+/// [`two_sheets`] to split it: a slab much thinner than it is wide. A thin plate whose
+/// wide neighbourhood is only a few thicknesses across, or a thin leg (λ₀ ≈ λ₁), is left
+/// to the sheet plane (chair and plate at 0.5–1 % else 1.3–1.5 × σ).
+const CLOUD_SLAB_PLANARITY: f64 = 0.2;
+
+/// Smallest count of either sheet's points among the wide neighbourhood's.
+const CLOUD_SHEET_MIN: usize = 4;
+
+/// Point `i`'s sheet where its neighbourhood is two parallel sheets (the sides of a thin
+/// part): the normal of a [`CLOUD_WIDE_NEIGHBORS`]-neighbourhood's PCA plane, along which
+/// the [`CLOUD_NEIGHBORS`]' heights fall into two clusters (the optimal 1D 2-means split)
+/// at least [`CLOUD_SHEET_SEPARATION`] pooled deviations apart; the point's is the one
+/// whose mean is nearer it. `None` where they do not.
+pub fn two_sheets(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    i: usize,
+    scratch: &mut ResidualScratch,
+) -> Option<CloudPlane> {
+    let p = Vector3::from(points[i]);
+    scratch.found.clear();
+    index.nearest(&points[i], CLOUD_WIDE_NEIGHBORS + 1, &mut scratch.found);
+    let mut acc = crate::normals::CovarianceAccumulator::new(p);
+    for &(j, _) in &scratch.found {
+        acc.add(&Vector3::from(points[j as usize]));
+    }
+    let wide = acc.pca_normal(&Vector3::z())?;
+    if wide.planarity > CLOUD_SLAB_PLANARITY {
+        return None;
+    }
+    let normal = wide.normal;
+    // Heights about a quadric fitted to the whole wide neighbourhood: curvature removed,
+    // two parallel sheets stay two clusters.
+    let frame = LocalFrame::from_normal(p, normal);
+    let (xs, ys, hs) = (&mut scratch.xs, &mut scratch.ys, &mut scratch.hs);
+    xs.clear();
+    ys.clear();
+    hs.clear();
+    let mut radius_sq: f64 = 0.0;
+    for &(j, _) in &scratch.found {
+        if j as usize == i {
+            continue;
+        }
+        let (x, y, h) = frame.to_local(&Vector3::from(points[j as usize]));
+        xs.push(x);
+        ys.push(y);
+        hs.push(h);
+        radius_sq = radius_sq.max(x * x + y * y);
+    }
+    let fit = local_fit(xs, ys, hs, radius_sq.sqrt())?;
+    let rs = &mut scratch.es;
+    rs.clear();
+    rs.extend((0..xs.len()).map(|k| hs[k] - fit.height(xs[k], ys[k])));
+    rs.sort_by(f64::total_cmp);
+    let n = rs.len();
+    if n < 2 * CLOUD_SHEET_MIN {
+        return None;
+    }
+    // Prefix sums: the within-cluster sum of squares of every split in O(n).
+    let (mut s1, mut s2) = (vec![0.0; n + 1], vec![0.0; n + 1]);
+    for (k, &h) in rs.iter().enumerate() {
+        s1[k + 1] = s1[k] + h;
+        s2[k + 1] = s2[k] + h * h;
+    }
+    let ss = |a: usize, b: usize| {
+        let m = (b - a) as f64;
+        (s2[b] - s2[a]) - (s1[b] - s1[a]).powi(2) / m
+    };
+    let (m, within) = (CLOUD_SHEET_MIN..=n - CLOUD_SHEET_MIN)
+        .map(|m| (m, ss(0, m) + ss(m, n)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    let spread = (within / (n - 2) as f64).sqrt();
+    let (mean_a, mean_b) = (s1[m] / m as f64, (s1[n] - s1[m]) / (n - m) as f64);
+    let gap = mean_b - mean_a;
+    if gap.is_nan() || gap < CLOUD_SHEET_SEPARATION * spread {
+        return None;
+    }
+    // The point's residual is −a₀: its sheet is the cluster nearer that.
+    let at_point = -fit.centre;
+    let own_mean = if (mean_a - at_point).abs() <= (mean_b - at_point).abs() {
+        mean_a
+    } else {
+        mean_b
+    };
+    let own = fit.centre + own_mean;
+    cloud_neighbours(index, points, i, scratch);
+    let nearest = scratch
+        .relative
+        .iter()
+        .filter(|d| (d.dot(&normal) - own).abs() < 0.5 * gap)
+        .map(|d| d.norm())
+        .fold(f64::INFINITY, f64::min);
+    nearest.is_finite().then_some(CloudPlane {
+        normal,
+        offset: own,
+        rank_distance: spread,
+        nearest,
+        band: Some((0.5 * gap).min(CLOUD_SIGMA_INLIERS * spread)),
+    })
 }
 
 /// Point `i`'s residual along its sheet's normal against a guarded quadric fitted to the
@@ -700,7 +819,7 @@ pub fn cloud_residuals(
             .flatten()
             .collect()
     };
-    let first = pass(&|pl| CLOUD_RANK_INLIERS * pl.rank_distance);
+    let first = pass(&|pl| pl.band.unwrap_or(CLOUD_RANK_INLIERS * pl.rank_distance));
     let s1 = sigma_of(&mut first.clone())?;
     let mut nearest: Vec<f64> = planes.iter().flatten().map(|p| p.nearest).collect();
     let spacing = crate::interscan::median(&mut nearest);
@@ -708,7 +827,7 @@ pub fn cloud_residuals(
         return Some(first);
     }
     let band = CLOUD_SIGMA_INLIERS * s1;
-    let second = pass(&|_| band);
+    let second = pass(&|pl| pl.band.map_or(band, |b| b.min(band)));
     (!second.is_empty()).then_some(second)
 }
 
