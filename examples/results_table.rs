@@ -31,7 +31,7 @@ use beltrami::neighborhood::ScanIndex;
 use beltrami::normals::CovarianceAccumulator;
 use beltrami::params::{
     ConsensusHeights, FusionMode, Interpolation, MoveDirection, NoiseSigma, NormalMethod,
-    OwnHeight, Params, RegistrationMode, UpdateMode,
+    OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
 };
 use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent, IDENTITY_ROTATION};
 use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views, MAX_RAYS_PER_SIDE};
@@ -93,7 +93,7 @@ against the ground truth, print a markdown table.
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
-                    neighbors.{k_min,k_max,radius_sigmas}, grid.{size,window,interpolation},
+                    neighbors.{k_min,k_max,radius_sigmas,thin_parts}, grid.{size,window,interpolation},
                     normals.{method,inliers_only,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
@@ -631,6 +631,14 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             "neighbors.k_min" => p.neighbors.k_min = parse_num(k, v)?,
             "neighbors.k_max" => p.neighbors.k_max = parse_num(k, v)?,
             "neighbors.radius_sigmas" => p.neighbors.radius_sigmas = parse_num(k, v)?,
+            "neighbors.thin_parts" => {
+                p.neighbors.thin_parts = match v.as_str() {
+                    "separate" => ThinParts::Separate,
+                    "off" => ThinParts::Off,
+                    "auto" => ThinParts::Auto,
+                    _ => bail!("--set {k}: '{v}' is not separate, off or auto"),
+                }
+            }
             "grid.size" => p.grid.size = parse_num(k, v)?,
             "grid.window" => p.grid.window = parse_num(k, v)?,
             "grid.interpolation" => {

@@ -27,6 +27,25 @@ pub struct NeighborParams {
     pub k_max: usize,
     /// `R = max(radius_sigmas · σ, r_kmin)` (Eq. 8). > 0. Default 5.
     pub radius_sigmas: f64,
+    /// Whether a point's fits and resampling leave out the far side of a thin part
+    /// (`flow::sheet`). Default `auto`.
+    pub thin_parts: ThinParts,
+}
+
+/// Neighbours on the far side of a thin part (a wall, a plate thinner than 2R).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ThinParts {
+    /// Split each point's neighbours into its own sheet and a far one where they form two
+    /// parallel sheets along the plane of a neighbourhood of radius 2R (found by a
+    /// two-component fit of width σ), and leave the far one out.
+    Separate,
+    /// Every neighbour within R takes part (the paper's method).
+    Off,
+    /// `separate` for a single unstructured cloud (one scan without a plausible sensor
+    /// position, `DenoiseReport::unstructured`), `off` for registered scan sets, whose
+    /// other scans already reach both sides.
+    Auto,
 }
 
 /// How scattered heights are resampled onto the local grid.
@@ -274,6 +293,7 @@ impl Default for Params {
                 k_min: 16,
                 k_max: 96,
                 radius_sigmas: 5.0,
+                thin_parts: ThinParts::Auto,
             },
             grid: GridParams {
                 size: 21,

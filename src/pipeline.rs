@@ -16,8 +16,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::beltrami::{Block, Channel, Metric};
-use crate::flow::fusion;
 use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, ScanGeometry};
+use crate::flow::{fusion, sheet};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::splat::splat_block;
@@ -29,7 +29,7 @@ use crate::normals::{
 };
 use crate::params::{
     ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
-    NormalMethod, OwnHeight, Params, RegistrationMode, UpdateMode,
+    NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -128,6 +128,8 @@ pub struct IterationStats {
     pub multi_channel: usize,
     /// Mean number of channels taking part per point.
     pub mean_channels: f64,
+    /// Points whose fits left out the far side of a thin part (`neighbors.thin_parts`).
+    pub thin_part: usize,
 }
 
 /// Wall-clock seconds per phase.
@@ -181,6 +183,9 @@ pub struct DenoiseReport {
     /// The job is one unstructured cloud (one scan, no plausible sensor position): σ
     /// `auto` came from 3D neighbourhoods and the points move along their normals.
     pub unstructured: bool,
+    /// Whether the flow left out the far side of thin parts (`neighbors.thin_parts`
+    /// resolved; `IterationStats::thin_part` counts the points).
+    pub thin_parts: bool,
     /// Per scan, how σ `auto` was estimated: `rays` (depth residuals in the sensor's ray
     /// space) or `normals` (residuals along local PCA normals: unstructured or merged
     /// clouds, scans that fail the single-view test). Empty with σ given.
@@ -244,6 +249,8 @@ struct Setup {
     target_points: Vec<(u32, u16)>,
     all: Vec<[f64; 3]>,
     lists: NeighborLists,
+    /// [`Flow::wide`].
+    wide: Option<NeighborLists>,
     timings: PhaseTimings,
 }
 
@@ -409,7 +416,25 @@ fn setup(
         .flat_map(|s| s.points.iter().copied())
         .collect();
     go_on(observer)?;
-    let lists = build_lists(&all, &indexes, &offsets, &target_points, &scales);
+    let lists = build_lists(
+        &all,
+        &indexes,
+        &offsets,
+        &target_points,
+        &scales.k_per_scan,
+        scales.radius,
+    );
+    let wide = separates_thin_parts(scans, params).then(|| {
+        let k: Vec<usize> = scales.k_per_scan.iter().map(|k| 4 * k).collect();
+        build_lists(
+            &all,
+            &indexes,
+            &offsets,
+            &target_points,
+            &k,
+            2.0 * scales.radius,
+        )
+    });
     drop(indexes);
     timings.neighbors_s = clock.elapsed().as_secs_f64();
     go_on(observer)?;
@@ -427,6 +452,7 @@ fn setup(
         target_points,
         all,
         lists,
+        wide,
         timings,
     })
 }
@@ -465,6 +491,7 @@ pub fn denoise(
         target_points,
         all,
         lists,
+        wide,
         mut timings,
     } = setup(scans, targets, params, observer)?;
 
@@ -475,7 +502,7 @@ pub fn denoise(
     if noiseless {
         flow_params.flow.iterations = 0;
     }
-    let flow = Flow::new(
+    let mut flow = Flow::new(
         scans,
         &flow_params,
         &scales,
@@ -484,6 +511,7 @@ pub fn denoise(
         &line_of_sight,
         disagreement,
     );
+    flow.wide = wide;
     let run = flow.run(all, &target_points, &lists, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
@@ -539,6 +567,7 @@ pub fn denoise(
             weights: flow_weights,
             line_of_sight,
             unstructured: is_unstructured(scans),
+            thin_parts: separates_thin_parts(scans, params),
             sigma_method,
             sigma_per_scan,
             scales,
@@ -604,6 +633,15 @@ fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
     let centre = Vector3::from([0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])));
     let diagonal = Vector3::from([0, 1, 2].map(|a| hi[a] - lo[a])).norm();
     (Vector3::from(sensor) - centre).norm() >= SENSOR_DISTANCE * diagonal
+}
+
+/// Whether the flow leaves out the far side of thin parts (`neighbors.thin_parts`).
+fn separates_thin_parts(scans: &[ScanInput<'_>], params: &Params) -> bool {
+    match params.neighbors.thin_parts {
+        ThinParts::Separate => true,
+        ThinParts::Off => false,
+        ThinParts::Auto => is_unstructured(scans),
+    }
 }
 
 /// Whether the job is one unstructured cloud: a single scan whose sensor position (its
@@ -778,7 +816,8 @@ fn build_lists(
     indexes: &[ScanIndex],
     offsets: &[usize],
     target_points: &[(u32, u16)],
-    scales: &Scales,
+    k_per_scan: &[usize],
+    radius: f64,
 ) -> NeighborLists {
     let scans = indexes.len();
     let chunks: Vec<NeighborLists> = target_points
@@ -791,7 +830,7 @@ fn build_lists(
                 for (c, index) in indexes.iter().enumerate() {
                     let out = &mut per_scan[c];
                     out.clear();
-                    index.nearest_within(p, scales.k_per_scan[c], scales.radius, out);
+                    index.nearest_within(p, k_per_scan[c], radius, out);
                     for j in out.iter_mut() {
                         *j += offsets[c] as u32;
                     }
@@ -832,6 +871,9 @@ struct Flow {
     weights: Vec<f64>,
     /// Splat bandwidth per scan: the scan's sample spacing `r_kmin(c) · √(π / k_min)`.
     bandwidth: Vec<f64>,
+    /// Thin parts (`own_sheet`): per point, a neighbourhood of twice the radius whose plane
+    /// splits the point's own sheet from a far side ([`sheet::drop_far_sheet`]).
+    wide: Option<NeighborLists>,
 }
 
 struct RunResult {
@@ -861,6 +903,8 @@ struct PointResult {
     delta: f64,
     status: Status,
     channels: u16,
+    /// The far side of a thin part was left out.
+    thin_part: bool,
 }
 
 /// Per-thread buffers: nothing is allocated per point once these have grown.
@@ -885,6 +929,12 @@ struct Scratch {
     fuse_w: Vec<f64>,
     fuse_f: Vec<f64>,
     fuse_order: Vec<usize>,
+    /// Heights of the union's neighbours along the wide plane's normal, and which lie on
+    /// the point's own sheet ([`sheet::drop_far_sheet`]).
+    sheet_h: Vec<f64>,
+    sheet_keep: Vec<bool>,
+    /// Per entry of `relative`: its position in the union.
+    rel_index: Vec<u32>,
 }
 
 impl Scratch {
@@ -908,6 +958,9 @@ impl Scratch {
             fuse_w: Vec::new(),
             fuse_f: Vec::new(),
             fuse_order: Vec::new(),
+            sheet_h: Vec::new(),
+            sheet_keep: Vec::new(),
+            rel_index: Vec::new(),
         }
     }
 }
@@ -961,6 +1014,7 @@ impl Flow {
                 .iter()
                 .map(|r| (r * (std::f64::consts::PI / k_min).sqrt()).max(1e-12 * radius))
                 .collect(),
+            wide: None,
         }
     }
 
@@ -1075,6 +1129,7 @@ impl Flow {
                 if r.channels >= 2 {
                     s.multi_channel += 1;
                 }
+                s.thin_part += usize::from(r.thin_part);
                 match r.status {
                     Status::Moved => {
                         positions[g] = r.position;
@@ -1117,6 +1172,40 @@ impl Flow {
         quadric::centre_height(xs, ys, hs, self.radius).filter(|h| h.abs() <= self.height_limit)
     }
 
+    /// Marks in `s.sheet_keep` the neighbours in `union` on the point's own sheet: the
+    /// far side of a thin part, split off along the PCA plane of the `wide`
+    /// neighbourhood ([`sheet::drop_far_sheet`]). Whether it split any off.
+    fn split_sheet(
+        &self,
+        cur: &[[f64; 3]],
+        p: &Vector3<f64>,
+        union: &[u32],
+        wide: &[u32],
+        prev_normal: &Vector3<f64>,
+        s: &mut Scratch,
+    ) -> bool {
+        let mut acc = CovarianceAccumulator::new(*p);
+        for &j in wide {
+            acc.add(&Vector3::from(cur[j as usize]));
+        }
+        let Some(w) = acc.pca_normal(prev_normal) else {
+            return false;
+        };
+        let frame = LocalFrame::from_normal(*p, w.normal);
+        s.xs.clear();
+        s.ys.clear();
+        s.sheet_h.clear();
+        for &j in union {
+            let (x, y, h) = frame.to_local(&Vector3::from(cur[j as usize]));
+            s.xs.push(x);
+            s.ys.push(y);
+            s.sheet_h.push(h);
+        }
+        s.sheet_keep.clear();
+        s.sheet_keep.resize(union.len(), true);
+        sheet::drop_far_sheet(&s.xs, &s.ys, &s.sheet_h, self.sigma, &mut s.sheet_keep) > 0
+    }
+
     /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
     #[allow(clippy::too_many_arguments)]
     fn update_point(
@@ -1141,34 +1230,42 @@ impl Flow {
             delta: 0.0,
             status,
             channels: 0,
+            thin_part: false,
         };
-        // 1. Frame from the union of all channels' neighbours.
+        // 0. Thin parts: the point's own sheet (`sheet_keep`), where the far side is split off.
+        let union = lists.union(t);
+        let sheet_split = self
+            .wide
+            .as_ref()
+            .is_some_and(|w| self.split_sheet(cur, &p, union, w.union(t), prev_normal, s));
+        let on_sheet = |k: usize| !sheet_split || s.sheet_keep[k];
+        // 1. Frame from the union of all channels' neighbours (on the point's sheet).
         let est = match self.params.normals.method {
             NormalMethod::Pca => {
                 let mut acc = CovarianceAccumulator::new(p);
-                for &j in lists.union(t) {
-                    acc.add(&Vector3::from(cur[j as usize]));
+                for (k, &j) in union.iter().enumerate() {
+                    if on_sheet(k) {
+                        acc.add(&Vector3::from(cur[j as usize]));
+                    }
                 }
                 acc.pca_normal(prev_normal)
             }
             NormalMethod::Robust => {
                 s.relative.clear();
-                s.relative.extend(
-                    lists
-                        .union(t)
-                        .iter()
-                        .map(|&j| Vector3::from(cur[j as usize]) - p),
-                );
+                s.rel_index.clear();
+                for (k, &j) in union.iter().enumerate() {
+                    if on_sheet(k) {
+                        s.relative.push(Vector3::from(cur[j as usize]) - p);
+                        s.rel_index.push(k as u32);
+                    }
+                }
                 let nrm = &self.params.normals;
                 // Seeded by the point's neighbourhood (its fixed neighbour lists), not its
                 // index: coincident copies of a point then draw the same subsets and stay
                 // together, and the seed is independent of coordinates and threads.
-                let key = lists
-                    .union(t)
-                    .iter()
-                    .fold(0xcbf2_9ce4_8422_2325u64, |h, &j| {
-                        (h ^ j as u64).wrapping_mul(0x0000_0100_0000_01b3)
-                    });
+                let key = union.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &j| {
+                    (h ^ j as u64).wrapping_mul(0x0000_0100_0000_01b3)
+                });
                 let mut rng = Rng::new(point_seed(nrm.seed, key, iteration as u64));
                 // The inlier threshold's floor: the noise, or the scans' disagreement where
                 // it is larger, so that another scan offset by it is not cut away before
@@ -1184,15 +1281,15 @@ impl Flow {
                 );
                 if nrm.inliers_only && est.is_some() {
                     s.keep.clear();
-                    s.keep.resize(s.relative.len(), false);
+                    s.keep.resize(union.len(), false);
                     for &j in s.robust.inliers() {
-                        s.keep[j as usize] = true;
+                        s.keep[s.rel_index[j as usize] as usize] = true;
                     }
                 }
                 est
             }
         };
-        let filter =
+        let inliers =
             self.params.normals.method == NormalMethod::Robust && self.params.normals.inliers_only;
         let Some(est) = est else {
             return held(Status::Degenerate, *prev_normal, 1.0);
@@ -1200,6 +1297,11 @@ impl Flow {
         if normal_only {
             return held(Status::Moved, est.normal, est.planarity);
         }
+        if sheet_split && !inliers {
+            s.keep.clear();
+            s.keep.extend_from_slice(&s.sheet_keep);
+        }
+        let filter = inliers || sheet_split;
         let frame = LocalFrame::from_normal(p, est.normal);
         let block = &self.block;
         let nb = block.nb;
@@ -1424,6 +1526,7 @@ impl Flow {
             delta,
             status: Status::Moved,
             channels: taking,
+            thin_part: sheet_split,
         }
     }
 }

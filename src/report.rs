@@ -198,6 +198,13 @@ impl RunReport {
                             }
                         );
                     }
+                    if d.thin_parts {
+                        let _ = writeln!(
+                            s,
+                            "  thin parts: the far side left out at {} points (last iteration)",
+                            d.iterations.last().map_or(0, |l| l.thin_part)
+                        );
+                    }
                     if d.noiseless {
                         let _ = writeln!(
                             s,

@@ -3,3 +3,4 @@
 
 pub mod fusion;
 pub mod registration;
+pub mod sheet;

@@ -32,7 +32,7 @@ use serde_saphyr::{Location, Spanned};
 use crate::io::conf::{self, ConfError};
 use crate::params::{
     ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
-    NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, UpdateMode,
+    NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -487,7 +487,7 @@ const PARAM_KEYS: &[&str] = &[
     "registration",
 ];
 const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff", "incidence"];
-const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas"];
+const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas", "thin_parts"];
 const GRID_KEYS: &[&str] = &["size", "window", "interpolation"];
 const FLOW_KEYS: &[&str] = &[
     "beta",
@@ -966,6 +966,15 @@ impl Checker {
                     "neighbors.radius_sigmas",
                     Checker::read_f64,
                     |p, v| p.neighbors.radius_sigmas = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "thin_parts",
+                    "neighbors.thin_parts",
+                    read_thin_parts,
+                    |p, v| p.neighbors.thin_parts = v,
                 );
             }
         }
@@ -2046,6 +2055,18 @@ fn read_own_height(cx: &mut Checker, node: &Node, path: &str) -> Option<OwnHeigh
         node,
         path,
         &[("point", OwnHeight::Point), ("quadric", OwnHeight::Quadric)],
+    )
+}
+
+fn read_thin_parts(cx: &mut Checker, node: &Node, path: &str) -> Option<ThinParts> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("separate", ThinParts::Separate),
+            ("off", ThinParts::Off),
+            ("auto", ThinParts::Auto),
+        ],
     )
 }
 

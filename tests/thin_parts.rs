@@ -1,0 +1,129 @@
+//! Thin parts of single unstructured clouds (issue 16): the thin-walled tube keeps its two
+//! walls apart, and σ `auto` finds the noise on it and on a sphere.
+
+use beltrami::lab::cloud::{noisy_cloud, UnstructuredCloud};
+use beltrami::params::{NoiseSigma, Params, ThinParts};
+use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent, IDENTITY_ROTATION};
+
+/// `beltrami denoise cloud.ply` on one cloud: one channel, no sensor.
+fn run(points: &[[f64; 3]], sigma: NoiseSigma) -> (Vec<[f64; 3]>, DenoiseReport) {
+    run_with(points, sigma, ThinParts::Auto)
+}
+
+fn run_with(
+    points: &[[f64; 3]],
+    sigma: NoiseSigma,
+    thin_parts: ThinParts,
+) -> (Vec<[f64; 3]>, DenoiseReport) {
+    let mut params = Params {
+        noise_sigma: sigma,
+        ..Params::default()
+    };
+    params.neighbors.thin_parts = thin_parts;
+    let scan = ScanInput {
+        name: "cloud",
+        points,
+        sensor: [0.0; 3],
+        rotation: IDENTITY_ROTATION,
+        weight: None,
+        sigma: None,
+    };
+    let out = denoise(&[scan], &[0], &params, &Silent).unwrap();
+    (out.positions.into_iter().flatten().collect(), out.report)
+}
+
+/// The built-in tube runs along y with outer radius 0.6 and a wall of 0.04: the mean
+/// radial distance of the points sampled on the outer wall minus that of the inner wall's
+/// (labels from the clean samples), away from the rims at y = ±0.8.
+fn wall_thickness(cloud: &UnstructuredCloud, points: &[[f64; 3]]) -> f64 {
+    let radial = |p: &[f64; 3]| p[0].hypot(p[2]);
+    let (mut outer, mut inner) = ((0.0, 0usize), (0.0, 0usize));
+    for (c, p) in cloud.clean.iter().zip(points) {
+        if c[1].abs() > 0.7 {
+            continue;
+        }
+        let side = if radial(c) > 0.58 {
+            &mut outer
+        } else {
+            &mut inner
+        };
+        side.0 += radial(p);
+        side.1 += 1;
+    }
+    assert!(outer.1 > 100 && inner.1 > 100);
+    outer.0 / outer.1 as f64 - inner.0 / inner.1 as f64
+}
+
+#[test]
+fn thin_tube_keeps_its_walls_apart_and_sigma_auto_finds_the_noise() {
+    // Wall 4 % of the radius, noise 1 %: the wall is 4 σ thick, inside R = 5 σ.
+    let cloud = noisy_cloud(
+        "tube",
+        std::env::var("TUBE_N").map_or(10_000, |v| v.parse().unwrap()),
+        0.01,
+        3,
+    )
+    .unwrap();
+    let before = wall_thickness(&cloud, &cloud.points);
+    assert!((before - 0.04).abs() < 0.002, "before {before}");
+    for sigma in [NoiseSigma::Given(cloud.sigma_abs), NoiseSigma::Auto] {
+        let (out, report) = run(&cloud.points, sigma);
+        let after = wall_thickness(&cloud, &out);
+        eprintln!(
+            "{sigma:?}: σ {:.5} (true {:.5}), wall {before:.5} → {after:.5}",
+            report.sigma, cloud.sigma_abs
+        );
+        assert!(report.unstructured && report.thin_parts);
+        assert!(report.iterations[0].thin_part > 1000);
+        assert!(after >= 0.9 * before, "{sigma:?}: wall {before} → {after}");
+        if sigma == NoiseSigma::Auto {
+            let ratio = report.sigma / cloud.sigma_abs;
+            assert!((ratio - 1.0).abs() <= 0.15, "σ auto ÷ true {ratio}");
+        }
+    }
+}
+
+#[test]
+fn without_thin_parts_separated_the_tube_walls_draw_together() {
+    // The mechanism the test above relies on: every neighbour within R = 5 σ fitted, the
+    // two walls pull each other in.
+    let cloud = noisy_cloud("tube", 10_000, 0.01, 3).unwrap();
+    let before = wall_thickness(&cloud, &cloud.points);
+    let (out, report) = run_with(
+        &cloud.points,
+        NoiseSigma::Given(cloud.sigma_abs),
+        ThinParts::Off,
+    );
+    assert!(!report.thin_parts && report.iterations[0].thin_part == 0);
+    let after = wall_thickness(&cloud, &out);
+    assert!(after < 0.85 * before, "wall {before} → {after}");
+}
+
+#[test]
+fn sigma_auto_on_a_noisy_sphere_is_within_15_percent() {
+    for (fraction, seed) in [(0.005, 1), (0.01, 2), (0.02, 3)] {
+        let cloud = noisy_cloud("sphere", 10_000, fraction, seed).unwrap();
+        let params = Params {
+            noise_sigma: NoiseSigma::Auto,
+            flow: beltrami::params::FlowParams {
+                iterations: 0,
+                ..Params::default().flow
+            },
+            ..Params::default()
+        };
+        let scan = ScanInput {
+            name: "sphere",
+            points: &cloud.points,
+            sensor: [0.0; 3],
+            rotation: IDENTITY_ROTATION,
+            weight: None,
+            sigma: None,
+        };
+        let report = denoise(&[scan], &[0], &params, &Silent).unwrap().report;
+        let ratio = report.sigma / cloud.sigma_abs;
+        assert!(
+            (ratio - 1.0).abs() <= 0.15,
+            "{fraction}: σ auto ÷ true {ratio}"
+        );
+    }
+}
