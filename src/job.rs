@@ -792,7 +792,12 @@ pub fn run_job_with(
         Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
         other => other?,
     };
-    let sigma = outcome.report.sigma;
+    // A noiseless input passed through: no noise level for the output's precision to keep.
+    let sigma = if outcome.report.noiseless {
+        0.0
+    } else {
+        outcome.report.sigma
+    };
     for (k, &t) in spec.targets.iter().enumerate() {
         let count = outcome.positions[k]
             .iter()
@@ -869,7 +874,7 @@ pub fn run_job_with(
         staged.push(stage_output(&path, &cloud, encoding)?);
     }
     if let Some(path) = &spec.output.merged {
-        let cloud = merged_cloud(&scans, &spec.targets, &outcome, origin, &mut notes);
+        let cloud = merged_cloud(&scans, &spec.targets, &outcome, &mut notes);
         staged.push(stage_output(path, &cloud, encoding)?);
     }
     let mut poses_output = None;
@@ -1236,15 +1241,26 @@ fn merged_cloud(
     scans: &[LoadedScan],
     targets: &[usize],
     outcome: &pipeline::Outcome,
-    origin: [f64; 3],
     notes: &mut Vec<String>,
 ) -> PlyCloud {
     let first = &scans[targets[0]].cloud;
-    let positions: Vec<[f64; 3]> = outcome
-        .positions
+    // The input's world position plus the displacement, so that an unmoved point comes
+    // back bit for bit (the local origin is not added back to a rounded difference).
+    let positions: Vec<[f64; 3]> = targets
         .iter()
-        .flatten()
-        .map(|p| [p[0] + origin[0], p[1] + origin[1], p[2] + origin[2]])
+        .zip(&outcome.positions)
+        .flat_map(|(&t, moved)| {
+            let s = &scans[t];
+            moved
+                .iter()
+                .zip(&s.world)
+                .zip(&s.cloud.positions)
+                .map(move |((q, w), p)| {
+                    let base = s.pose.rotation * Vector3::from(*p) + s.pose.translation;
+                    let d = Vector3::from(*q) - Vector3::from(*w);
+                    [base.x + d.x, base.y + d.y, base.z + d.z]
+                })
+        })
         .collect();
     let input_type = if targets
         .iter()
@@ -1257,7 +1273,11 @@ fn merged_cloud(
     let position_type = output_type(
         input_type,
         &positions,
-        outcome.report.sigma,
+        if outcome.report.noiseless {
+            0.0
+        } else {
+            outcome.report.sigma
+        },
         "merged output",
         notes,
     );

@@ -291,14 +291,11 @@ fn exact_coarse_polyhedra_stay_in_place() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-/// FINDING (not fixed here; in the pipeline's pass-through and `job::output_type`):
-/// at 0800a03, trimesh's `fixed_top.ply` (float, CAD) is noiseless (σ auto 7.2e-17, "points passed
-/// through unchanged") but comes back as double, because σ/100 is below float rounding,
-/// and 105 coordinates near 0 differ (1.7347e-15 → 1.7764e-15): the job origin (0, 5, 0)
-/// is subtracted and added back. What should hold: a pass-through is bit for bit, in the
-/// input's type.
+/// trimesh's `fixed_top.ply` (float, CAD) is noiseless (σ auto 7.2e-17, "points passed
+/// through unchanged"): it comes back bit for bit, in the input's type. At 0800a03 it came
+/// back as double (σ/100 below float rounding) and 105 coordinates near 0 differed
+/// (1.7347e-15 → 1.7764e-15: the job origin (0, 5, 0) subtracted and added back).
 #[test]
-#[ignore = "finding: a noiseless pass-through with σ > 0 is not bit-exact (see the doc comment)"]
 fn noiseless_pass_through_keeps_float_bits() {
     let dir = tempfile::tempdir().unwrap();
     let input = fixture("fixed_top.ply");
