@@ -17,6 +17,11 @@ pub const SHEET_MIN_FRACTION: f64 = 0.08;
 /// for the two to count as the sides of a thin part (0.5: 27°).
 pub const MAX_SLOPE: f64 = 0.5;
 
+/// Largest RMS residual, in σ, of either sheet about its least-squares plane: a sheet is
+/// as thick as the noise, while the arms of a crease seen along its bisector, split into
+/// the strip along the crease and the rest, are each thicker.
+pub const MAX_SHEET_RMS: f64 = 1.5;
+
 /// Expectation–maximisation rounds of the two-component fit.
 const EM_ROUNDS: usize = 20;
 
@@ -27,7 +32,8 @@ const SHIFT_WINDOW: f64 = 2.0;
 /// `xs`, `ys`, `heights` are the neighbours in a frame at the point whose z axis is the
 /// plane normal, `sigma` the noise (each sheet's spread along the normal). Returns how
 /// many were marked; 0 where the heights are one sheet, or two that are not
-/// parallel to the plane (the faces of a crease: [`MAX_SLOPE`]); then `keep` is untouched.
+/// flat and parallel to the plane (the faces of a crease: [`MAX_SLOPE`],
+/// [`MAX_SHEET_RMS`]); then `keep` is untouched.
 pub fn drop_far_sheet(
     xs: &[f64],
     ys: &[f64],
@@ -117,15 +123,15 @@ pub fn drop_far_sheet(
     if far_total < min_count || n - far_total < min_count {
         return 0;
     }
-    // The two sides of a thin part are parallel to the wide plane; the faces of a crease
-    // seen along its bisector are not.
+    // The two sides of a thin part are parallel to the wide plane and as thick as the
+    // noise; the faces of a crease seen along its bisector are not.
     let flat = |on_far: bool| {
-        plane_slope(
+        plane_fit(
             (0..n)
                 .filter(|&k| far(heights[k]) == on_far)
                 .map(|k| (xs[k], ys[k], heights[k])),
         )
-        .is_some_and(|g| g <= MAX_SLOPE)
+        .is_some_and(|(g, rms)| g <= MAX_SLOPE && rms <= MAX_SHEET_RMS * sigma)
     };
     if !(flat(false) && flat(true)) {
         return 0;
@@ -141,17 +147,23 @@ pub fn drop_far_sheet(
 }
 
 /// The slope `|(gx, gy)|` of the least-squares plane `h = c + gx·x + gy·y` through the
-/// points; `None` where they are collinear.
-fn plane_slope(points: impl Iterator<Item = (f64, f64, f64)>) -> Option<f64> {
+/// points and their RMS residual about it; `None` where they are collinear.
+fn plane_fit(points: impl Iterator<Item = (f64, f64, f64)> + Clone) -> Option<(f64, f64)> {
     let mut m = nalgebra::Matrix3::<f64>::zeros();
     let mut r = nalgebra::Vector3::<f64>::zeros();
-    for (x, y, h) in points {
+    let mut count = 0usize;
+    for (x, y, h) in points.clone() {
         let v = nalgebra::Vector3::new(1.0, x, y);
         m += v * v.transpose();
         r += v * h;
+        count += 1;
     }
     let g = m.cholesky()?.solve(&r);
-    g.iter().all(|v| v.is_finite()).then(|| g[1].hypot(g[2]))
+    let ss: f64 = points
+        .map(|(x, y, h)| (h - g[0] - g[1] * x - g[2] * y).powi(2))
+        .sum();
+    let rms = (ss / count.saturating_sub(3).max(1) as f64).sqrt();
+    (g.iter().all(|v| v.is_finite()) && rms.is_finite()).then(|| (g[1].hypot(g[2]), rms))
 }
 
 #[cfg(test)]
