@@ -8,13 +8,15 @@
 //! form with one `u64` start per point and one `u16` count per point and scan,
 //! `neighborhood::NeighborLists`), so
 //! `Σ_c min(k_max, points in scan c)` entries per target point at most, and about
-//! `k_min` (the point's own scan; the others may not overlap) at the least. The peak is the largest of
+//! `k_min` (the point's own scan; the others may not overlap) at the least; with
+//! `neighbors.thin_parts` a second list of `4 k_c` per scan (within 2R) comes on top. The
+//! peak is the largest of
 //! three phases: the neighbour search (the per-chunk lists and their concatenation exist
 //! together), the iterations, and the writing (see `docs/hardening.md`).
 
 use serde::Serialize;
 
-use crate::params::Params;
+use crate::params::{Params, ThinParts};
 
 /// Bytes per point of every scan: the file's positions (f64) and the posed copy the
 /// pipeline reads (f64).
@@ -111,11 +113,25 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
             );
         }
     }
-    let min_entries_per_point = if targets > 0 {
+    let mut min_entries_per_point = if targets > 0 {
         params.neighbors.k_min as u64
     } else {
         0
     };
+    // `neighbors.thin_parts`: a second list of up to 4 k_c per scan within 2R, for a single
+    // cloud under `auto` (counted whether or not it turns out unstructured: an upper bound).
+    let wide = match params.neighbors.thin_parts {
+        ThinParts::Separate => true,
+        ThinParts::Off => false,
+        ThinParts::Auto => scans.len() == 1,
+    };
+    if wide && targets > 0 {
+        for s in scans {
+            max_entries_per_point =
+                max_entries_per_point.saturating_add((4 * k_max).min(s.points as u64));
+        }
+        min_entries_per_point = min_entries_per_point.saturating_mul(5);
+    }
     let bookkeeping = targets.saturating_mul(
         BYTES_PER_LIST_START.saturating_add(n_scans.saturating_mul(BYTES_PER_LIST_COUNT)),
     );
@@ -317,6 +333,24 @@ mod tests {
         let mut p = Params::default();
         p.neighbors.k_max = k_max;
         p
+    }
+
+    #[test]
+    fn a_single_cloud_counts_the_thin_parts_list() {
+        let one = [ScanCounts {
+            points: 10_000,
+            property_bytes: 0,
+            target: true,
+        }];
+        let auto = estimate(&one, &params(96), true);
+        // 96 within R and up to 4 × 96 within 2R; at least 16 + 64.
+        assert_eq!(auto.max_entries_per_point, 96 + 384);
+        assert_eq!(auto.min_entries_per_point, 80);
+        let mut off = params(96);
+        off.neighbors.thin_parts = ThinParts::Off;
+        let e = estimate(&one, &off, true);
+        assert_eq!((e.max_entries_per_point, e.min_entries_per_point), (96, 16));
+        assert!(e.total < auto.total);
     }
 
     #[test]
