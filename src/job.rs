@@ -1380,8 +1380,8 @@ mod tests {
         let m = err(BudgetSource::MaxMemory).to_string();
         assert!(m.contains("needs up to 5.00 MiB"), "{m}");
         assert!(m.contains("the --max-memory budget of 1.00 MiB"), "{m}");
-        // One cloud: 96 within R and 384 within 2R (`neighbors.thin_parts: auto`).
-        assert!(m.contains("480 neighbour-list entries"), "{m}");
+        // One cloud: 96 within R and 64 within 2R (`neighbors.thin_parts: auto`).
+        assert!(m.contains("160 neighbour-list entries"), "{m}");
         let m = err(BudgetSource::MemAvailable).to_string();
         assert!(
             m.contains("needs about 5.00 MiB of memory even at the least"),

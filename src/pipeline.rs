@@ -423,6 +423,7 @@ fn setup(
         &target_points,
         &scales.k_per_scan,
         scales.radius,
+        usize::MAX,
     );
     let wide = separates_thin_parts(scans, params).then(|| {
         let k: Vec<usize> = scales.k_per_scan.iter().map(|k| 4 * k).collect();
@@ -433,6 +434,7 @@ fn setup(
             &target_points,
             &k,
             2.0 * scales.radius,
+            WIDE_AT_MOST,
         )
     });
     drop(indexes);
@@ -635,6 +637,11 @@ fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
     (Vector3::from(sensor) - centre).norm() >= SENSOR_DISTANCE * diagonal
 }
 
+/// Most entries per point and scan of the thin-parts list ([`Flow::wide`]): its
+/// `4 k_c` nearest within 2R thinned to every s-th by distance, so a dense cloud's list
+/// keeps its extent (what its plane needs) at 4 k_min entries.
+const WIDE_AT_MOST: usize = 64;
+
 /// Whether the flow leaves out the far side of thin parts (`neighbors.thin_parts`).
 fn separates_thin_parts(scans: &[ScanInput<'_>], params: &Params) -> bool {
     match params.neighbors.thin_parts {
@@ -818,6 +825,7 @@ fn build_lists(
     target_points: &[(u32, u16)],
     k_per_scan: &[usize],
     radius: f64,
+    at_most: usize,
 ) -> NeighborLists {
     let scans = indexes.len();
     let chunks: Vec<NeighborLists> = target_points
@@ -831,6 +839,15 @@ fn build_lists(
                     let out = &mut per_scan[c];
                     out.clear();
                     index.nearest_within(p, k_per_scan[c], radius, out);
+                    // Every s-th by distance: fewer entries, the same extent.
+                    let stride = out.len().div_ceil(at_most.max(1)).max(1);
+                    if stride > 1 {
+                        let kept = out.len().div_ceil(stride);
+                        for i in 0..kept {
+                            out[i] = out[i * stride];
+                        }
+                        out.truncate(kept);
+                    }
                     for j in out.iter_mut() {
                         *j += offsets[c] as u32;
                     }

@@ -9,7 +9,7 @@
 //! `neighborhood::NeighborLists`), so
 //! `Σ_c min(k_max, points in scan c)` entries per target point at most, and about
 //! `k_min` (the point's own scan; the others may not overlap) at the least; with
-//! `neighbors.thin_parts` a second list of `4 k_c` per scan (within 2R) comes on top. The
+//! `neighbors.thin_parts` a second list of `4 k_c` per scan (within 2R, at most 64) comes on top. The
 //! peak is the largest of
 //! three phases: the neighbour search (the per-chunk lists and their concatenation exist
 //! together), the iterations, and the writing (see `docs/hardening.md`).
@@ -118,7 +118,8 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     } else {
         0
     };
-    // `neighbors.thin_parts`: a second list of up to 4 k_c per scan within 2R, for a single
+    // `neighbors.thin_parts`: a second list of up to 4 k_c (at most 64) per scan within 2R
+    // (`pipeline::WIDE_AT_MOST`), for a single
     // cloud under `auto` (counted whether or not it turns out unstructured: an upper bound).
     let wide = match params.neighbors.thin_parts {
         ThinParts::Separate => true,
@@ -128,9 +129,10 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     if wide && targets > 0 {
         for s in scans {
             max_entries_per_point =
-                max_entries_per_point.saturating_add((4 * k_max).min(s.points as u64));
+                max_entries_per_point.saturating_add((4 * k_max).min(64).min(s.points as u64));
         }
-        min_entries_per_point = min_entries_per_point.saturating_mul(5);
+        min_entries_per_point =
+            min_entries_per_point.saturating_add((4 * params.neighbors.k_min as u64).min(64));
     }
     let bookkeeping = targets.saturating_mul(
         BYTES_PER_LIST_START.saturating_add(n_scans.saturating_mul(BYTES_PER_LIST_COUNT)),
@@ -343,8 +345,8 @@ mod tests {
             target: true,
         }];
         let auto = estimate(&one, &params(96), true);
-        // 96 within R and up to 4 × 96 within 2R; at least 16 + 64.
-        assert_eq!(auto.max_entries_per_point, 96 + 384);
+        // 96 within R and up to 64 within 2R; at least 16 + 64.
+        assert_eq!(auto.max_entries_per_point, 96 + 64);
         assert_eq!(auto.min_entries_per_point, 80);
         let mut off = params(96);
         off.neighbors.thin_parts = ThinParts::Off;
