@@ -439,12 +439,26 @@ pub fn normal_residual(
         acc.add(&Vector3::from(points[j as usize]));
     }
     let normal = acc.pca_normal(&Vector3::z())?.normal;
-    let frame = LocalFrame::from_normal(p, normal);
+    let (_, radius_sq) = found_in_frame(points, i, &normal, scratch);
+    let (xs, ys, hs) = (&scratch.xs, &scratch.ys, &scratch.hs);
+    let fitted = quadric::quadric_centre_height(xs, ys, hs, radius_sq.sqrt())?;
+    Some(-fitted)
+}
+
+/// `scratch.found` (point `i` left out) in the frame at point `i` with z along `normal`,
+/// into `scratch.xs`, `ys`, `hs`. Returns the largest squared tangential and 3D distances.
+fn found_in_frame(
+    points: &[[f64; 3]],
+    i: usize,
+    normal: &Vector3<f64>,
+    scratch: &mut ResidualScratch,
+) -> (f64, f64) {
+    let frame = LocalFrame::from_normal(Vector3::from(points[i]), *normal);
     let (xs, ys, hs) = (&mut scratch.xs, &mut scratch.ys, &mut scratch.hs);
     xs.clear();
     ys.clear();
     hs.clear();
-    let mut radius_sq: f64 = 0.0;
+    let (mut tangential_sq, mut radius_sq): (f64, f64) = (0.0, 0.0);
     for &(j, d2) in &scratch.found {
         if j as usize == i {
             continue;
@@ -453,10 +467,10 @@ pub fn normal_residual(
         xs.push(x);
         ys.push(y);
         hs.push(h);
+        tangential_sq = tangential_sq.max(x * x + y * y);
         radius_sq = radius_sq.max(d2);
     }
-    let fitted = quadric::quadric_centre_height(xs, ys, hs, radius_sq.sqrt())?;
-    Some(-fitted)
+    (tangential_sq, radius_sq)
 }
 
 /// `1 / √(1 + 6/(k−1))`: the previous estimator's average leverage correction of a
@@ -613,7 +627,6 @@ pub fn cloud_plane(
     if let Some(sheet) = two_sheets(index, points, i, scratch) {
         best = sheet;
     }
-    cloud_neighbours(index, points, i, scratch);
     let q = &scratch.relative;
     // The spacing on the point's own sheet: a thin part's far side is often nearer.
     let band = best.band.unwrap_or(CLOUD_RANK_INLIERS * best.rank_distance);
@@ -645,8 +658,9 @@ const CLOUD_SHEET_MIN: usize = 4;
 /// part): the normal of a [`CLOUD_WIDE_NEIGHBORS`]-neighbourhood's PCA plane, along which
 /// the [`CLOUD_NEIGHBORS`]' heights fall into two clusters (the optimal 1D 2-means split)
 /// at least [`CLOUD_SHEET_SEPARATION`] pooled deviations apart; the point's is the one
-/// whose mean is nearer it. `None` where they do not.
-pub fn two_sheets(
+/// whose mean is nearer it. `None` where they do not. Reads point `i`'s
+/// [`CLOUD_NEIGHBORS`] from `scratch.relative` ([`cloud_neighbours`]) and leaves them.
+fn two_sheets(
     index: &ScanIndex,
     points: &[[f64; 3]],
     i: usize,
@@ -666,22 +680,8 @@ pub fn two_sheets(
     let normal = wide.normal;
     // Heights about a quadric fitted to the whole wide neighbourhood: curvature removed,
     // two parallel sheets stay two clusters.
-    let frame = LocalFrame::from_normal(p, normal);
-    let (xs, ys, hs) = (&mut scratch.xs, &mut scratch.ys, &mut scratch.hs);
-    xs.clear();
-    ys.clear();
-    hs.clear();
-    let mut radius_sq: f64 = 0.0;
-    for &(j, _) in &scratch.found {
-        if j as usize == i {
-            continue;
-        }
-        let (x, y, h) = frame.to_local(&Vector3::from(points[j as usize]));
-        xs.push(x);
-        ys.push(y);
-        hs.push(h);
-        radius_sq = radius_sq.max(x * x + y * y);
-    }
+    let (radius_sq, _) = found_in_frame(points, i, &normal, scratch);
+    let (xs, ys, hs) = (&scratch.xs, &scratch.ys, &scratch.hs);
     let fit = local_fit(xs, ys, hs, radius_sq.sqrt())?;
     let rs = &mut scratch.es;
     rs.clear();
@@ -718,7 +718,6 @@ pub fn two_sheets(
         mean_b
     };
     let own = fit.centre + own_mean;
-    cloud_neighbours(index, points, i, scratch);
     let nearest = scratch
         .relative
         .iter()

@@ -84,27 +84,16 @@ fn max_moved(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
 fn noiseless_cad_vertices_pass_through_unchanged() {
     let dir = tempfile::tempdir().unwrap();
     let input = fixture("featuretype.ply");
-    let out = dir.path().join("out.ply");
-    let report = dir.path().join("r.json");
-    let o = beltrami(&[
-        "denoise",
-        input.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--sigma",
-        "auto",
-        "--report",
-        report.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let (a, b) = (read(&input), read(&out));
+    let run = denoise_auto(&input, dir.path());
+    let o = &run.output;
+    assert!(o.status.success(), "{}", stderr(o));
+    let (a, b) = (read(&input), read(&run.out));
     assert_eq!(a.positions, b.positions);
     assert_eq!(b.position_type, a.position_type);
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
-    let d = &json["jobs"][0]["report"]["denoise"];
+    let d = &run.denoise;
     assert_eq!(d["noiseless"], true, "{d}");
     assert_eq!(d["sigma"], 0.0);
-    let said = said(&o);
+    let said = said(o);
     assert!(said.contains("passed through unchanged"), "{said}");
 }
 
