@@ -30,6 +30,14 @@ fn main() {
                 format!("<{b}σ: {:.4} ({n})", (e / *n.max(&1) as f64).sqrt() / sigma)
             })
             .collect();
-        println!("{f}: {}", line.join("  "));
+        let near: (f64, usize) = s[..7].iter().fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let all: (f64, usize) = s.iter().fold((0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let rms = |(e, n): (f64, usize)| (e / n.max(1) as f64).sqrt() / sigma;
+        println!(
+            "{f}: within 5σ {:.4}, all {:.4}; {}",
+            rms(near),
+            rms(all),
+            line.join("  ")
+        );
     }
 }

@@ -121,6 +121,9 @@ pub struct EdgeStats {
     pub edges: usize,
     /// Prediction-to-surface distances of the selected points.
     pub pred_to_gt: DistanceStats,
+    /// Normal errors of the selected points (when the prediction has normals): whether
+    /// creases stay sharp in the normals too.
+    pub normals: Option<NormalStats>,
 }
 
 /// Unoriented normal error against the closest triangle of a mesh ground truth, degrees.
@@ -335,6 +338,27 @@ pub fn evaluate(
         .collect();
     report.p2m_1e4 = Some(1e4 * (mean_sq(&to_surface) + mean_sq(&face_to_point)) / scale_sq);
 
+    // Normal errors against the closest triangle, unoriented (`None` per point where
+    // its normal or the triangle's is degenerate).
+    let angles: Option<Vec<Option<f64>>> = normals.as_ref().map(|normals| {
+        normals
+            .par_iter()
+            .zip(&closest)
+            .map(|(n, &(_, t))| {
+                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                if !len.is_normal() || t == u32::MAX {
+                    return None;
+                }
+                let m = mesh.triangle_normal(t as usize);
+                if m == [0.0; 3] {
+                    return None;
+                }
+                let c = ((n[0] * m[0] + n[1] * m[1] + n[2] * m[2]) / len).abs();
+                Some(c.min(1.0).acos().to_degrees())
+            })
+            .collect()
+    });
+
     // Near sharp edges.
     let sharp = mesh.sharp_edges(opts.sharp_angle_deg);
     if !sharp.is_empty() {
@@ -356,40 +380,36 @@ pub fn evaluate(
             edge_distance,
             edges: sharp.len(),
             pred_to_gt: DistanceStats::from_distances(&selected),
+            normals: angles.as_ref().map(|a| {
+                NormalStats::from_angles(a.iter().zip(&near).filter(|(_, &n)| n).map(|(a, _)| *a))
+            }),
         });
     }
+    report.normals = angles.map(|a| NormalStats::from_angles(a.into_iter()));
+    report
+}
 
-    // Normal errors against the closest triangle, unoriented.
-    if let Some(normals) = &normals {
-        let angles: Vec<Option<f64>> = normals
-            .par_iter()
-            .zip(&closest)
-            .map(|(n, &(_, t))| {
-                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-                if !len.is_normal() || t == u32::MAX {
-                    return None;
-                }
-                let m = mesh.triangle_normal(t as usize);
-                if m == [0.0; 3] {
-                    return None;
-                }
-                let c = ((n[0] * m[0] + n[1] * m[1] + n[2] * m[2]) / len).abs();
-                Some(c.min(1.0).acos().to_degrees())
-            })
-            .collect();
-        let used: Vec<f64> = angles.iter().flatten().copied().collect();
-        report.normals = Some(NormalStats {
+impl NormalStats {
+    /// From per-point angles in degrees, `None` for a skipped point.
+    fn from_angles(angles: impl Iterator<Item = Option<f64>>) -> NormalStats {
+        let (mut used, mut skipped) = (Vec::new(), 0);
+        for a in angles {
+            match a {
+                Some(a) => used.push(a),
+                None => skipped += 1,
+            }
+        }
+        NormalStats {
             count: used.len(),
-            skipped: angles.len() - used.len(),
+            skipped,
             mean_deg: if used.is_empty() {
                 f64::NAN
             } else {
                 used.iter().sum::<f64>() / used.len() as f64
             },
             p95_deg: percentile(&used, 0.95),
-        });
+        }
     }
-    report
 }
 
 #[cfg(test)]
@@ -573,6 +593,53 @@ mod tests {
             },
         );
         assert!(rel(r.p2m_1e4.unwrap(), 1e4 * (2.0 + 2.0) / 2.0) < 1e-12);
+    }
+
+    #[test]
+    fn near_edge_normal_errors_count_only_the_selected_points() {
+        let half = 0.6;
+        let mesh = Mesh::cube(half, 4);
+        let index = MeshIndex::new(&mesh).unwrap();
+        let mut rng = Rng::new(13);
+        let edge_gap = |p: &[f64; 3]| {
+            let mut a: Vec<f64> = p.iter().map(|x| half - x.abs()).collect();
+            a.sort_by(f64::total_cmp);
+            a[1]
+        };
+        // On the surface; face normals exact beyond 0.12 of an edge, tilted by 30° within
+        // 0.04 (none in between).
+        let (mut pred, mut normals) = (Vec::new(), Vec::new());
+        for p in mesh.sample_surface(6000, &mut rng) {
+            let gap = edge_gap(&p);
+            if (0.04..=0.12).contains(&gap) {
+                continue;
+            }
+            let k = (0..3)
+                .max_by(|&i, &j| p[i].abs().total_cmp(&p[j].abs()))
+                .unwrap();
+            let mut n = [0.0; 3];
+            n[k] = p[k].signum();
+            if gap < 0.04 {
+                let t = 30f64.to_radians();
+                n[k] *= t.cos();
+                n[(k + 1) % 3] = t.sin();
+            }
+            pred.push(p);
+            normals.push(n);
+        }
+        let opts = EvalOptions {
+            edge_distance: Some(0.05),
+            gt_samples: 1000,
+            ..EvalOptions::default()
+        };
+        let r = evaluate(&pred, Some(&normals), &GroundTruth::Mesh(&index), &opts);
+        let e = r.near_edges.unwrap();
+        let en = e.normals.unwrap();
+        assert_eq!(en.count, e.pred_to_gt.count);
+        assert!((en.mean_deg - 30.0).abs() < 1e-6, "{en:?}");
+        let all = r.normals.unwrap();
+        assert_eq!(all.count, pred.len());
+        assert!(all.mean_deg > 1.0 && all.mean_deg < 15.0, "{all:?}");
     }
 
     #[test]

@@ -183,6 +183,11 @@ pub struct NormalParams {
     /// `robust`: resample only the robust plane's inliers onto the grid (edge-aware:
     /// samples across a crease do not pull the point over it). Default true.
     pub inliers_only: bool,
+    /// Degrees: a neighbour whose normal (the last iteration's) is more than this from the
+    /// point's lies on another face of a crease and is left out of every channel's fit and
+    /// resampling (a bilateral weight on normals, 0 or 1). In (0, 90]; 90 leaves none out.
+    /// Default 45 (`docs/algorithm.md`, "Near sharp edges").
+    pub crease_angle: f64,
 }
 
 impl NormalParams {
@@ -318,6 +323,7 @@ impl Default for Params {
                 subset_size: 3,
                 threshold: 2.5,
                 inliers_only: true,
+                crease_angle: 45.0,
             },
             non_finite: NonFinitePolicy::Fail,
             fusion: FusionParams {
@@ -413,6 +419,12 @@ impl Params {
             bad(
                 "normals.threshold",
                 format!("in [1, 10], got {}", nm.threshold),
+            );
+        }
+        if !(nm.crease_angle > 0.0 && nm.crease_angle <= 90.0) {
+            bad(
+                "normals.crease_angle",
+                format!("degrees in (0, 90], got {}", nm.crease_angle),
             );
         }
         if let DisagreementScale::Given(d) = self.fusion.scale {

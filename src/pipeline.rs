@@ -891,6 +891,8 @@ struct Flow {
     /// Thin parts (`own_sheet`): per point, a neighbourhood of twice the radius whose plane
     /// splits the point's own sheet from a far side ([`sheet::drop_far_sheet`]).
     wide: Option<NeighborLists>,
+    /// `cos(normals.crease_angle)`; `None` at 90° (no neighbour left out).
+    crease_cos: Option<f64>,
 }
 
 struct RunResult {
@@ -1032,6 +1034,8 @@ impl Flow {
                 .map(|r| (r * (std::f64::consts::PI / k_min).sqrt()).max(1e-12 * radius))
                 .collect(),
             wide: None,
+            crease_cos: (params.normals.crease_angle < 90.0)
+                .then(|| params.normals.crease_angle.to_radians().cos()),
         }
     }
 
@@ -1073,6 +1077,9 @@ impl Flow {
             })
             .collect();
         let mut planarity = vec![0.0; target_points.len()];
+        // Every point's normal by its index in `positions` (for the crease test; NaN for a
+        // point that is not a target: it never fails the test).
+        let mut all_normals: Vec<Vector3<f64>> = vec![Vector3::repeat(f64::NAN); positions.len()];
         let iterations = self.params.flow.iterations;
         let total = (iterations.max(1) * target_points.len()) as u64;
         let done = AtomicU64::new(0);
@@ -1084,6 +1091,7 @@ impl Flow {
             let normal_only = iterations == 0;
             let cur = &positions;
             let prev = &normals;
+            let prev_all = &all_normals;
             results.clear();
             target_points
                 .par_chunks(CHUNK)
@@ -1109,6 +1117,7 @@ impl Flow {
                                     &origin[t],
                                     it,
                                     normal_only,
+                                    prev_all,
                                     scratch,
                                 )
                             })
@@ -1141,6 +1150,7 @@ impl Flow {
             for (t, r) in results.iter().enumerate() {
                 let g = target_points[t].0 as usize;
                 normals[t] = r.normal;
+                all_normals[g] = r.normal;
                 planarity[t] = r.planarity;
                 sum_channels += r.channels as usize;
                 if r.channels >= 2 {
@@ -1236,6 +1246,7 @@ impl Flow {
         origin: &[f64; 3],
         iteration: usize,
         normal_only: bool,
+        neighbour_normals: &[Vector3<f64>],
         s: &mut Scratch,
     ) -> PointResult {
         let p = Vector3::from(cur[g]);
@@ -1318,7 +1329,23 @@ impl Flow {
             s.keep.clear();
             s.keep.extend_from_slice(&s.sheet_keep);
         }
-        let filter = inliers || sheet_split;
+        // Creases: a neighbour whose normal (last iteration's) is more than
+        // `normals.crease_angle` from the point's lies on another face; it leaves every
+        // channel's fit and resampling (the first iteration has no normals yet).
+        let crease = self.crease_cos.filter(|_| iteration > 0);
+        if let Some(min_cos) = crease {
+            if !(inliers || sheet_split) {
+                s.keep.clear();
+                s.keep.resize(union.len(), true);
+            }
+            for (k, &j) in union.iter().enumerate() {
+                let n = neighbour_normals[j as usize];
+                if j as usize != g && n.dot(&est.normal).abs() < min_cos {
+                    s.keep[k] = false;
+                }
+            }
+        }
+        let filter = inliers || sheet_split || crease.is_some();
         let frame = LocalFrame::from_normal(p, est.normal);
         let block = &self.block;
         let nb = block.nb;
@@ -1627,6 +1654,7 @@ impl KernelBench {
                 &origin,
                 0,
                 false,
+                &[],
                 &mut self.scratch,
             )
             .position

@@ -22,9 +22,9 @@ use crate::params::{Params, ThinParts};
 /// pipeline reads (f64).
 pub const INPUT_BYTES_PER_POINT: u64 = 24 + 24;
 /// Bytes per point of every scan in the neighbour search: the k-d tree (coordinates,
-/// item index and leaf bookkeeping, about 40 bytes) and the pipeline's concatenated
-/// positions (24).
-pub const SEARCH_BYTES_PER_POINT: u64 = 40 + 24;
+/// item index and leaf bookkeeping, about 40 bytes), the pipeline's concatenated
+/// positions (24) and every point's last normal for the crease test (24).
+pub const SEARCH_BYTES_PER_POINT: u64 = 40 + 24 + 24;
 /// Bytes per target point of the flow's per-point state: point ids (8), initial
 /// positions (24), normals (24), planarity (8), and the per-iteration results (72), once
 /// in the per-chunk vectors and once collected.

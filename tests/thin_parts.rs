@@ -7,19 +7,26 @@ use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent, IDENTITY_ROT
 
 /// `beltrami denoise cloud.ply` on one cloud: one channel, no sensor.
 fn run(points: &[[f64; 3]], sigma: NoiseSigma) -> (Vec<[f64; 3]>, DenoiseReport) {
-    run_with(points, sigma, ThinParts::Auto)
+    run_with(
+        points,
+        sigma,
+        ThinParts::Auto,
+        Params::default().normals.crease_angle,
+    )
 }
 
 fn run_with(
     points: &[[f64; 3]],
     sigma: NoiseSigma,
     thin_parts: ThinParts,
+    crease_angle: f64,
 ) -> (Vec<[f64; 3]>, DenoiseReport) {
     let mut params = Params {
         noise_sigma: sigma,
         ..Params::default()
     };
     params.neighbors.thin_parts = thin_parts;
+    params.normals.crease_angle = crease_angle;
     let scan = ScanInput {
         name: "cloud",
         points,
@@ -86,13 +93,16 @@ fn thin_tube_keeps_its_walls_apart_and_sigma_auto_finds_the_noise() {
 #[test]
 fn without_thin_parts_separated_the_tube_walls_draw_together() {
     // The mechanism the test above relies on: every neighbour within R = 5 σ fitted, the
-    // two walls pull each other in.
+    // two walls pull each other in. (The crease test is off too: on its own it leaves
+    // out the neighbours whose oblique normals cut both walls, and keeps the wall at
+    // 0.86 of its thickness.)
     let cloud = noisy_cloud("tube", 10_000, 0.01, 3).unwrap();
     let before = wall_thickness(&cloud, &cloud.points);
     let (out, report) = run_with(
         &cloud.points,
         NoiseSigma::Given(cloud.sigma_abs),
         ThinParts::Off,
+        90.0,
     );
     assert!(!report.thin_parts && report.iterations[0].thin_part == 0);
     let after = wall_thickness(&cloud, &out);

@@ -384,5 +384,11 @@ fn print_table(
                 String::new()
             }
         );
+        if let Some(e) = r.near_edges.as_ref().and_then(|e| e.normals.as_ref()) {
+            println!(
+                "  near edges: mean {:.3}, p95 {:.3} over {} points",
+                e.mean_deg, e.p95_deg, e.count
+            );
+        }
     }
 }

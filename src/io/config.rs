@@ -507,6 +507,7 @@ const NORMAL_KEYS: &[&str] = &[
     "subset_size",
     "threshold",
     "inliers_only",
+    "crease_angle",
 ];
 
 const TOP_KEYS: &[&str] = &["version", "params", "jobs"];
@@ -1149,6 +1150,15 @@ impl Checker {
                     "normals.inliers_only",
                     Checker::read_bool,
                     |p, v| p.normals.inliers_only = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "crease_angle",
+                    "normals.crease_angle",
+                    Checker::read_f64,
+                    |p, v| p.normals.crease_angle = v,
                 );
             }
         }
