@@ -25,7 +25,8 @@ use crate::interscan::{self, InterScan};
 use crate::neighborhood::{IndexError, NeighborLists, Scales, ScanIndex};
 use crate::noise;
 use crate::normals::{
-    point_seed, robust_normal, CovarianceAccumulator, RobustScratch, UNSTABLE_PLANARITY,
+    point_seed, robust_normal, CovarianceAccumulator, NormalEstimate, RobustScratch,
+    UNSTABLE_PLANARITY,
 };
 use crate::params::{
     ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
@@ -926,6 +927,14 @@ struct PointResult {
     thin_part: bool,
 }
 
+/// Step 1's outcome: the point's normal, whether `Scratch::keep` filters the
+/// neighbours, and whether a thin part's far side was split off.
+struct PointFrame {
+    estimate: NormalEstimate,
+    filter: bool,
+    sheet_split: bool,
+}
+
 /// Per-thread buffers: nothing is allocated per point once these have grown.
 struct Scratch {
     xs: Vec<f64>,
@@ -1234,6 +1243,10 @@ impl Flow {
     }
 
     /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
+    /// The steps: [`Self::frame`] (which neighbours count, and the normal),
+    /// [`Self::resample`] (every channel's samples onto the grid, and its centre height),
+    /// the step of Eq. 11 ([`Self::own_step`] or [`Self::consensus_step`]) and the move
+    /// ([`Self::moved`]).
     #[allow(clippy::too_many_arguments)]
     fn update_point(
         &self,
@@ -1250,16 +1263,96 @@ impl Flow {
         s: &mut Scratch,
     ) -> PointResult {
         let p = Vector3::from(cur[g]);
-        let channels = self.sensors.len();
-        let held = |status, normal, planarity| PointResult {
+        let held = |status, normal, planarity, channels| PointResult {
             position: cur[g],
             normal,
             planarity,
             delta: 0.0,
             status,
-            channels: 0,
+            channels,
             thin_part: false,
         };
+        // 0–1. The point's own sheet and face, and its frame.
+        let Some(frame) = self.frame(
+            cur,
+            lists,
+            t,
+            g,
+            prev_normal,
+            iteration,
+            normal_only,
+            neighbour_normals,
+            s,
+        ) else {
+            return held(Status::Degenerate, *prev_normal, 1.0, 0);
+        };
+        let est = frame.estimate;
+        if normal_only {
+            return held(Status::Moved, est.normal, est.planarity, 0);
+        }
+        // 2–5. Local coordinates, resampling, participation, centre heights.
+        let local = LocalFrame::from_normal(p, est.normal);
+        self.resample(cur, lists, t, g, own, &local, frame.filter, s);
+        let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
+
+        // 6–9. Shared metric over the taking-part channels, Laplace–Beltrami, Eq. 11.
+        let block = &self.block;
+        let len = block.len();
+        let channels = self.sensors.len();
+        let views = (0..channels).filter(|&c| s.takes_part[c]).map(|c| Channel {
+            values: &s.values[c * len..(c + 1) * len],
+            present: &s.present[c * len..(c + 1) * len],
+        });
+        let metric = Metric::at_centre_stencil(
+            views,
+            block,
+            self.params.flow.beta / self.spacing,
+            &mut s.metric,
+        );
+        let step = match self.params.flow.update {
+            UpdateMode::Own => self.own_step(&metric, own, s),
+            UpdateMode::Consensus => self.consensus_step(&metric, own, &p, &est.normal, s),
+        };
+        let Some(delta) = step else {
+            return held(Status::HeldNoCoverage, est.normal, est.planarity, taking);
+        };
+        // Fidelity: I_t = Δ_g I − λ (I − I⁰).
+        let flow = &self.params.flow;
+        let h0 = (p - Vector3::from(*origin)).dot(&est.normal);
+        let delta = delta - flow.dt * flow.fidelity * h0;
+        let q = self.moved(&p, delta, &est.normal, own);
+        if !(delta.is_finite() && q.iter().all(|v| v.is_finite())) {
+            return held(Status::NonFinite, est.normal, est.planarity, taking);
+        }
+        PointResult {
+            position: [q.x, q.y, q.z],
+            normal: est.normal,
+            planarity: est.planarity,
+            delta,
+            status: Status::Moved,
+            channels: taking,
+            thin_part: frame.sheet_split,
+        }
+    }
+
+    /// Steps 0–1: which of the union's neighbours count (`s.keep`: the far side of a thin
+    /// part split off, the robust plane's inliers, no neighbour across a crease) and the
+    /// normal of the point's face from them. `None`: no normal (degenerate neighbours).
+    /// With `normal_only` the mask is not built.
+    #[allow(clippy::too_many_arguments)]
+    fn frame(
+        &self,
+        cur: &[[f64; 3]],
+        lists: &NeighborLists,
+        t: usize,
+        g: usize,
+        prev_normal: &Vector3<f64>,
+        iteration: usize,
+        normal_only: bool,
+        neighbour_normals: &[Vector3<f64>],
+        s: &mut Scratch,
+    ) -> Option<PointFrame> {
+        let p = Vector3::from(cur[g]);
         // 0. Thin parts: the point's own sheet (`sheet_keep`), where the far side is split off.
         let union = lists.union(t);
         let sheet_split = self
@@ -1317,14 +1410,16 @@ impl Flow {
                 est
             }
         };
+        let estimate = est?;
+        if normal_only {
+            return Some(PointFrame {
+                estimate,
+                filter: false,
+                sheet_split,
+            });
+        }
         let inliers =
             self.params.normals.method == NormalMethod::Robust && self.params.normals.inliers_only;
-        let Some(est) = est else {
-            return held(Status::Degenerate, *prev_normal, 1.0);
-        };
-        if normal_only {
-            return held(Status::Moved, est.normal, est.planarity);
-        }
         if sheet_split && !inliers {
             s.keep.clear();
             s.keep.extend_from_slice(&s.sheet_keep);
@@ -1340,21 +1435,40 @@ impl Flow {
             }
             for (k, &j) in union.iter().enumerate() {
                 let n = neighbour_normals[j as usize];
-                if j as usize != g && n.dot(&est.normal).abs() < min_cos {
+                if j as usize != g && n.dot(&estimate.normal).abs() < min_cos {
                     s.keep[k] = false;
                 }
             }
         }
-        let filter = inliers || sheet_split || crease.is_some();
-        let frame = LocalFrame::from_normal(p, est.normal);
+        Some(PointFrame {
+            estimate,
+            filter: inliers || sheet_split || crease.is_some(),
+            sheet_split,
+        })
+    }
+
+    /// Steps 2–5 for every channel: its samples among the kept neighbours in the point's
+    /// `local` frame, resampled onto the grid block (`s.values`, `s.present`), whether it
+    /// takes part in the metric (`s.takes_part`), its centre height (`s.height`) and its
+    /// sample count (`s.count`).
+    #[allow(clippy::too_many_arguments)]
+    fn resample(
+        &self,
+        cur: &[[f64; 3]],
+        lists: &NeighborLists,
+        t: usize,
+        g: usize,
+        own: usize,
+        local: &LocalFrame,
+        filter: bool,
+        s: &mut Scratch,
+    ) {
         let block = &self.block;
         let nb = block.nb;
         let len = block.len();
         let flow = &self.params.flow;
         let quadric_heights = flow.update == UpdateMode::Consensus
             && flow.consensus_heights == ConsensusHeights::Quadric;
-
-        // 2–5. Local coordinates, resampling, participation, centre heights.
         let mut union_pos = 0;
         for (c, list) in lists.per_scan(t).enumerate() {
             s.takes_part[c] = false;
@@ -1374,7 +1488,7 @@ impl Flow {
                 if !kept {
                     continue;
                 }
-                let (x, y, h) = frame.to_local(&Vector3::from(cur[j as usize]));
+                let (x, y, h) = local.to_local(&Vector3::from(cur[j as usize]));
                 s.xs.push(x);
                 s.ys.push(y);
                 s.hs.push(h);
@@ -1452,125 +1566,119 @@ impl Flow {
                 None
             };
         }
-        let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
+    }
 
-        // 6–8. Shared metric over the taking-part channels, Laplace–Beltrami per channel.
-        let views = (0..channels).filter(|&c| s.takes_part[c]).map(|c| Channel {
-            values: &s.values[c * len..(c + 1) * len],
-            present: &s.present[c * len..(c + 1) * len],
-        });
-        let metric =
-            Metric::at_centre_stencil(views, block, flow.beta / self.spacing, &mut s.metric);
+    /// Eq. 11 with the point's own scan evolving (`flow.update: own`): `dt · Δ_g` of its
+    /// channel. `None` where that channel does not take part.
+    fn own_step(&self, metric: &Metric, own: usize, s: &Scratch) -> Option<f64> {
+        if !s.takes_part[own] {
+            return None;
+        }
+        let len = self.block.len();
         let own_view = Channel {
             values: &s.values[own * len..(own + 1) * len],
             present: &s.present[own * len..(own + 1) * len],
         };
+        Some(self.params.flow.dt * metric.laplace_beltrami(&own_view, &self.block))
+    }
 
-        // 9. Update (Eq. 11).
-        let delta = match flow.update {
-            UpdateMode::Own => {
-                if !s.takes_part[own] {
-                    return PointResult {
-                        channels: taking,
-                        ..held(Status::HeldNoCoverage, est.normal, est.planarity)
-                    };
-                }
-                flow.dt * metric.laplace_beltrami(&own_view, block)
+    /// Eq. 11 in consensus (`flow.update: consensus`): every channel's centre height plus
+    /// its own `dt · Δ_g` step, weighted (scan weight, sample count with quadric heights,
+    /// incidence when asked) and fused (the biweight with `robust` fusion). `None` where
+    /// no channel gives the point a height.
+    fn consensus_step(
+        &self,
+        metric: &Metric,
+        own: usize,
+        p: &Vector3<f64>,
+        normal: &Vector3<f64>,
+        s: &mut Scratch,
+    ) -> Option<f64> {
+        let block = &self.block;
+        let len = block.len();
+        let channels = self.sensors.len();
+        let flow = &self.params.flow;
+        let quadric_heights = flow.consensus_heights == ConsensusHeights::Quadric;
+        let (mut num, mut den) = (0.0, 0.0);
+        s.fuse_h.clear();
+        s.fuse_v.clear();
+        s.fuse_w.clear();
+        for c in 0..channels {
+            let Some(h) = s.height[c] else { continue };
+            if c != own && !quadric_heights && !s.takes_part[c] {
+                continue;
             }
-            UpdateMode::Consensus => {
-                let (mut num, mut den) = (0.0, 0.0);
-                s.fuse_h.clear();
-                s.fuse_v.clear();
-                s.fuse_w.clear();
-                for c in 0..channels {
-                    let Some(h) = s.height[c] else { continue };
-                    if c != own && !quadric_heights && !s.takes_part[c] {
-                        continue;
-                    }
-                    let step = if s.takes_part[c] {
-                        let view = Channel {
-                            values: &s.values[c * len..(c + 1) * len],
-                            present: &s.present[c * len..(c + 1) * len],
-                        };
-                        flow.dt * metric.laplace_beltrami(&view, block)
-                    } else {
-                        0.0
-                    };
-                    let mut wgt = self.weights[c]
-                        * if quadric_heights {
-                            s.count[c] as f64
-                        } else {
-                            1.0
-                        };
-                    if self.params.fusion.incidence {
-                        wgt *= self.incidence_cos(c, &p, &est.normal);
-                    }
-                    num += wgt * (h + step);
-                    den += wgt;
-                    s.fuse_h.push(h);
-                    s.fuse_v.push(h + step);
-                    s.fuse_w.push(wgt);
-                }
-                if quadric_heights && self.fusion_scale > 0.0 && s.fuse_h.len() > 1 {
-                    // Robust fusion: the biweight factors of the heights weigh (H_c + step).
-                    fusion::biweight(
-                        &s.fuse_h,
-                        &s.fuse_w,
-                        self.fusion_scale,
-                        self.params.fusion.cutoff,
-                        &mut s.fuse_f,
-                        &mut s.fuse_order,
-                    );
-                    (num, den) = (0.0, 0.0);
-                    for k in 0..s.fuse_h.len() {
-                        let w = s.fuse_w[k] * s.fuse_f[k];
-                        num += w * s.fuse_v[k];
-                        den += w;
-                    }
-                }
-                let others = (0..channels).any(|c| c != own && s.height[c].is_some());
-                if !(s.takes_part[own] || (quadric_heights && others)) || den <= 0.0 {
-                    return PointResult {
-                        channels: taking,
-                        ..held(Status::HeldNoCoverage, est.normal, est.planarity)
-                    };
-                }
-                num / den
-            }
-        };
-        // Fidelity: I_t = Δ_g I − λ (I − I⁰).
-        let h0 = (p - Vector3::from(*origin)).dot(&est.normal);
-        let delta = delta - flow.dt * flow.fidelity * h0;
-        let q = if !self.line_of_sight[own] {
-            p + delta * est.normal
-        } else {
-            let sight = p - self.sensors[own];
-            let len = sight.norm();
-            let cos = if len > 0.0 {
-                sight.dot(&est.normal) / len
+            let step = if s.takes_part[c] {
+                let view = Channel {
+                    values: &s.values[c * len..(c + 1) * len],
+                    present: &s.present[c * len..(c + 1) * len],
+                };
+                flow.dt * metric.laplace_beltrami(&view, block)
             } else {
                 0.0
             };
-            if cos.abs() >= MIN_SIGHT_COS {
-                p + (delta / cos) * (sight / len)
-            } else {
-                p + delta * est.normal
+            let mut wgt = self.weights[c]
+                * if quadric_heights {
+                    s.count[c] as f64
+                } else {
+                    1.0
+                };
+            if self.params.fusion.incidence {
+                wgt *= self.incidence_cos(c, p, normal);
             }
-        };
-        if !(delta.is_finite() && q.iter().all(|v| v.is_finite())) {
-            return PointResult {
-                channels: taking,
-                ..held(Status::NonFinite, est.normal, est.planarity)
-            };
+            num += wgt * (h + step);
+            den += wgt;
+            s.fuse_h.push(h);
+            s.fuse_v.push(h + step);
+            s.fuse_w.push(wgt);
         }
-        PointResult {
-            position: [q.x, q.y, q.z],
-            normal: est.normal,
-            planarity: est.planarity,
-            delta,
-            status: Status::Moved,
-            channels: taking,
-            thin_part: sheet_split,
+        if quadric_heights && self.fusion_scale > 0.0 && s.fuse_h.len() > 1 {
+            // Robust fusion: the biweight factors of the heights weigh (H_c + step).
+            fusion::biweight(
+                &s.fuse_h,
+                &s.fuse_w,
+                self.fusion_scale,
+                self.params.fusion.cutoff,
+                &mut s.fuse_f,
+                &mut s.fuse_order,
+            );
+            (num, den) = (0.0, 0.0);
+            for k in 0..s.fuse_h.len() {
+                let w = s.fuse_w[k] * s.fuse_f[k];
+                num += w * s.fuse_v[k];
+                den += w;
+            }
+        }
+        let others = (0..channels).any(|c| c != own && s.height[c].is_some());
+        if !(s.takes_part[own] || (quadric_heights && others)) || den <= 0.0 {
+            return None;
+        }
+        Some(num / den)
+    }
+
+    /// The point moved by `delta` along `normal`, or along its line of sight (by
+    /// `delta / cos θ`) where its scan moves that way and the ray is not grazing.
+    fn moved(
+        &self,
+        p: &Vector3<f64>,
+        delta: f64,
+        normal: &Vector3<f64>,
+        own: usize,
+    ) -> Vector3<f64> {
+        if !self.line_of_sight[own] {
+            return p + delta * normal;
+        }
+        let sight = p - self.sensors[own];
+        let len = sight.norm();
+        let cos = if len > 0.0 {
+            sight.dot(normal) / len
+        } else {
+            0.0
+        };
+        if cos.abs() >= MIN_SIGHT_COS {
+            p + (delta / cos) * (sight / len)
+        } else {
+            p + delta * normal
         }
     }
 }
