@@ -378,7 +378,8 @@ mod tests {
         assert_eq!(e.neighbor_lists, 1000 * 146 * 4 + 1000 * (8 + 2 * 2));
         assert_eq!(e.neighbor_lists_min, 1000 * 16 * 4 + 1000 * (8 + 2 * 2));
         assert_eq!(e.inputs, 1000 * (48 + 5) + 50 * 48);
-        assert_eq!(e.search, 1050 * 64);
+        // k-d tree (40), positions (24), last normals (24) per point of every scan.
+        assert_eq!(e.search, 1050 * (40 + 24 + 24));
         assert_eq!(e.flow, 1000 * FLOW_BYTES_PER_TARGET);
         assert_eq!(e.outcome, 1000 * OUTCOME_BYTES_PER_TARGET);
         assert_eq!(e.output, 1000 * (OUTPUT_BYTES_PER_POINT + 5));
