@@ -99,6 +99,8 @@ pub struct ResidualScratch {
     hs: Vec<f64>,
     es: Vec<f64>,
     relative: Vec<Vector3<f64>>,
+    /// The last [`cloud_residual`]'s point moved onto its fitted quadric.
+    projected: Vector3<f64>,
 }
 
 /// A least-squares quadric `h = a₀ + a₁x + a₂y + a₃x² + a₄xy + a₅y²`, seen from the origin.
@@ -769,6 +771,7 @@ pub fn cloud_residual(
         }
     }
     let fit = local_fit(xs, ys, hs, radius_sq.sqrt())?;
+    scratch.projected = p + fit.centre * plane.normal;
     Some(-fit.centre / (1.0 + fit.leverage).sqrt())
 }
 
@@ -794,40 +797,155 @@ fn cloud_neighbours(
     );
 }
 
+/// The band of [`cloud_residual`] for a sheet `plane`: the first pass's own
+/// ([`CLOUD_RANK_INLIERS`] rank distances, or a split's), or where the second pass was
+/// taken its `common` band, never wider than a split's.
+pub fn cloud_band(plane: &CloudPlane, common: Option<f64>) -> f64 {
+    match common {
+        None => plane
+            .band
+            .unwrap_or(CLOUD_RANK_INLIERS * plane.rank_distance),
+        Some(band) => plane.band.map_or(band, |b| b.min(band)),
+    }
+}
+
 /// σ of an unstructured cloud from its sampled points' sheet planes (`planes`, one per
 /// sample, `None` where degenerate) and `residual(plane, band)`: first pass with each
-/// point's own band ([`CLOUD_RANK_INLIERS`] rank distances), then, where the noise is
-/// dense against the spacing ([`CLOUD_DENSE_NOISE`]), a second with a common band of
-/// [`CLOUD_SIGMA_INLIERS`] first-pass σ. Returns the chosen pass's residuals (for
-/// pooling) or `None` when there are none.
+/// point's own band, then, where the noise is dense against the spacing
+/// ([`CLOUD_DENSE_NOISE`]), a second with a common band of [`CLOUD_SIGMA_INLIERS`]
+/// first-pass σ ([`cloud_band`]). Returns the chosen pass's residuals (for pooling) and
+/// its common band (`None`: the first pass), or `None` when there are no residuals.
 pub fn cloud_residuals(
     planes: &[Option<CloudPlane>],
     residual: impl Fn(&mut ResidualScratch, usize, &CloudPlane, f64) -> Option<f64> + Sync,
-) -> Option<Vec<f64>> {
+) -> Option<(Vec<f64>, Option<f64>)> {
     use rayon::prelude::*;
-    let pass = |band: &(dyn Fn(&CloudPlane) -> f64 + Sync)| -> Vec<f64> {
+    let pass = |common: Option<f64>| -> Vec<f64> {
         planes
             .par_iter()
             .enumerate()
             .map_init(ResidualScratch::default, |scratch, (k, pl)| {
                 pl.as_ref()
-                    .and_then(|pl| residual(scratch, k, pl, band(pl)))
+                    .and_then(|pl| residual(scratch, k, pl, cloud_band(pl, common)))
             })
             .collect::<Vec<_>>()
             .into_iter()
             .flatten()
             .collect()
     };
-    let first = pass(&|pl| pl.band.unwrap_or(CLOUD_RANK_INLIERS * pl.rank_distance));
+    let first = pass(None);
     let s1 = sigma_of(&mut first.clone())?;
     let mut nearest: Vec<f64> = planes.iter().flatten().map(|p| p.nearest).collect();
     let spacing = crate::interscan::median(&mut nearest);
     if spacing > 0.0 && s1 / spacing < CLOUD_DENSE_NOISE {
-        return Some(first);
+        return Some((first, None));
     }
-    let band = CLOUD_SIGMA_INLIERS * s1;
-    let second = pass(&|pl| pl.band.map_or(band, |b| b.min(band)));
-    (!second.is_empty()).then_some(second)
+    let common = Some(CLOUD_SIGMA_INLIERS * s1);
+    let second = pass(common);
+    (!second.is_empty()).then_some((second, common))
+}
+
+/// The sheet-plane residuals of the `sample` points of `points` ([`cloud_plane`],
+/// [`cloud_residuals`]) and the common band of the pass taken.
+pub fn cloud_sample_residuals(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    sample: &[usize],
+) -> Option<(Vec<f64>, Option<f64>)> {
+    use rayon::prelude::*;
+    let planes: Vec<Option<CloudPlane>> = sample
+        .par_iter()
+        .map_init(ResidualScratch::default, |scratch, &i| {
+            cloud_plane(index, points, i, scratch)
+        })
+        .collect();
+    cloud_residuals(&planes, |scratch, k, plane, band| {
+        cloud_residual(index, points, sample[k], plane, band, scratch)
+    })
+}
+
+/// Points whose neighbourhoods the calibration reproduces ([`cloud_calibration`]).
+pub const CLOUD_CALIBRATION_SAMPLES: usize = 10_000;
+
+/// Seed of the calibration's simulated noise (mixed with the point index).
+const CLOUD_CALIBRATION_SEED: u64 = 0xCA11_B8A7;
+
+/// The sheet-plane estimator's bias on this cloud, measured by simulation: every point
+/// near [`CLOUD_CALIBRATION_SAMPLES`] sampled ones is moved onto its own fitted quadric
+/// (the proxy, made with the `common` band the estimate took), isotropic Gaussian noise of
+/// the estimate `sigma` is added, and the estimator runs again on the proxy (its own
+/// residual noise ρ) and on the simulated cloud (σ_sim). Returns `√(σ_sim² − ρ²) / sigma`,
+/// at most 1; dividing the estimate by it undoes the bias.
+///
+/// Only a low estimate is corrected: the band and the k-nearest ball cut into dense noise
+/// and the estimate runs low (a torus at 2 %: 0.83 × σ), which the simulation reproduces;
+/// the proxy keeps some residual noise of its own, though, so the simulated cloud is a
+/// little noisier than the input, and on a thin part near the two-sheet split's limit that
+/// loses the split and the simulated estimate jumps up (a tube at 1 %: 2 ×), a bias the
+/// input does not have. `None` when the estimator finds no residuals.
+pub fn cloud_calibration(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    sigma: f64,
+    common: Option<f64>,
+) -> Option<f64> {
+    use rayon::prelude::*;
+    if !(sigma > 0.0 && sigma.is_finite()) {
+        return None;
+    }
+    // The points within the wide neighbourhoods of the sample, in index order.
+    let sample: Vec<usize> = sample_indices(points.len(), CLOUD_CALIBRATION_SAMPLES).collect();
+    let mut used = vec![false; points.len()];
+    let mut found = Vec::new();
+    for &i in &sample {
+        found.clear();
+        index.nearest(&points[i], CLOUD_WIDE_NEIGHBORS + 1, &mut found);
+        for &(j, _) in &found {
+            used[j as usize] = true;
+        }
+        used[i] = true;
+    }
+    let kept: Vec<usize> = (0..points.len()).filter(|&i| used[i]).collect();
+    let mut position = vec![usize::MAX; points.len()];
+    for (k, &i) in kept.iter().enumerate() {
+        position[i] = k;
+    }
+    let proxy: Vec<[f64; 3]> = kept
+        .par_iter()
+        .map_init(ResidualScratch::default, |scratch, &i| {
+            cloud_plane(index, points, i, scratch)
+                .and_then(|plane| {
+                    let band = cloud_band(&plane, common);
+                    cloud_residual(index, points, i, &plane, band, scratch)
+                })
+                .map_or(points[i], |_| scratch.projected.into())
+        })
+        .collect();
+    let simulated: Vec<[f64; 3]> = kept
+        .iter()
+        .zip(&proxy)
+        .map(|(&i, p)| {
+            let mut rng = crate::synthetic::Rng::new(crate::normals::point_seed(
+                CLOUD_CALIBRATION_SEED,
+                i as u64,
+                0,
+            ));
+            [
+                p[0] + sigma * rng.normal(),
+                p[1] + sigma * rng.normal(),
+                p[2] + sigma * rng.normal(),
+            ]
+        })
+        .collect();
+    let at: Vec<usize> = sample.iter().map(|&i| position[i]).collect();
+    let estimate = |cloud: &[[f64; 3]]| -> Option<f64> {
+        let index = ScanIndex::build(cloud).ok()?;
+        sigma_of(&mut cloud_sample_residuals(&index, cloud, &at)?.0)
+    };
+    let rho = estimate(&proxy)?;
+    let simulated = estimate(&simulated)?;
+    let factor = (simulated * simulated - rho * rho).max(0.0).sqrt() / sigma;
+    (factor > 0.0 && factor.is_finite()).then_some(factor.min(1.0))
 }
 
 /// Indices of at most `max` points of a scan of `len`, evenly strided (deterministic).
@@ -1041,7 +1159,7 @@ mod tests {
             .iter()
             .map(|&i| cloud_plane(&index, points, i, &mut scratch))
             .collect();
-        let mut r = cloud_residuals(&planes, |scratch, k, plane, band| {
+        let (mut r, _) = cloud_residuals(&planes, |scratch, k, plane, band| {
             cloud_residual(&index, points, sample[k], plane, band, scratch)
         })
         .unwrap();
@@ -1078,6 +1196,27 @@ mod tests {
                     "the PCA-normal estimate on the plate: {before}"
                 );
             }
+        }
+    }
+
+    /// At 2 % on a torus the noise is dense against the sample spacing and the estimate
+    /// runs low; the simulation measures that bias on the cloud itself and undoes it.
+    #[test]
+    fn calibration_undoes_the_low_bias_of_dense_noise() {
+        for (shape, seed) in [("torus", 3), ("sphere", 4)] {
+            let cloud = crate::lab::cloud::noisy_cloud(shape, 10_000, 0.02, seed).unwrap();
+            let points = &cloud.points;
+            let index = ScanIndex::build(points).unwrap();
+            let sample: Vec<usize> = sample_indices(points.len(), 20_000).collect();
+            let (mut r, common) = cloud_sample_residuals(&index, points, &sample).unwrap();
+            let raw = sigma_of(&mut r).unwrap();
+            let factor = cloud_calibration(&index, points, raw, common).unwrap();
+            let (raw, calibrated) = (raw / cloud.sigma_abs, raw / factor / cloud.sigma_abs);
+            assert!(raw < 0.9, "{shape}: raw σ auto / truth {raw}");
+            assert!(
+                (0.92..=1.08).contains(&calibrated),
+                "{shape}: calibrated σ auto / truth {calibrated} (raw {raw})"
+            );
         }
     }
 

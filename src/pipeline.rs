@@ -184,6 +184,9 @@ pub struct DenoiseReport {
     /// The job is one unstructured cloud (one scan, no plausible sensor position): σ
     /// `auto` came from 3D neighbourhoods and the points move along their normals.
     pub unstructured: bool,
+    /// An unstructured cloud's σ `auto`: the factor the simulation found the estimator
+    /// low by (`noise::cloud_calibration`, at most 1); σ is the raw estimate divided by it.
+    pub sigma_calibration: Option<f64>,
     /// Whether the flow left out the far side of thin parts (`neighbors.thin_parts`
     /// resolved; `IterationStats::thin_part` counts the points).
     pub thin_parts: bool,
@@ -243,6 +246,7 @@ struct Setup {
     disagreement: f64,
     registration: Option<RegistrationReport>,
     sigma_per_scan: Vec<Option<f64>>,
+    sigma_calibration: Option<f64>,
     sigma_method: Vec<SigmaMethod>,
     line_of_sight: Vec<bool>,
     scales: Scales,
@@ -283,12 +287,12 @@ fn setup(
     go_on(observer)?;
 
     let clock = Instant::now();
-    let (sigma, sigma_per_scan, single_view) = match params.noise_sigma {
-        NoiseSigma::Given(s) => (s, vec![None; scans.len()], None),
+    let (sigma, sigma_per_scan, single_view, sigma_calibration) = match params.noise_sigma {
+        NoiseSigma::Given(s) => (s, vec![None; scans.len()], None, None),
         NoiseSigma::Auto => {
             observer.phase("estimating noise");
-            let (sigma, per_scan, single) = estimate_sigma(scans, &indexes, k_min)?;
-            (sigma, per_scan, Some(single))
+            let e = estimate_sigma(scans, &indexes, k_min)?;
+            (e.sigma, e.per_scan, Some(e.single_view), e.calibration)
         }
     };
     // Noiseless input (a CAD model's exact vertices): σ auto below a millionth of the job's
@@ -448,6 +452,7 @@ fn setup(
         disagreement,
         registration,
         sigma_per_scan,
+        sigma_calibration,
         sigma_method,
         line_of_sight,
         scales,
@@ -487,6 +492,7 @@ pub fn denoise(
         disagreement,
         registration,
         sigma_per_scan,
+        sigma_calibration,
         sigma_method,
         line_of_sight,
         scales,
@@ -570,6 +576,7 @@ pub fn denoise(
             weights: flow_weights,
             line_of_sight,
             unstructured: is_unstructured(scans),
+            sigma_calibration,
             thin_parts: separates_thin_parts(scans, params),
             sigma_method,
             sigma_per_scan,
@@ -682,18 +689,31 @@ fn ray_residuals(s: &ScanInput<'_>) -> Vec<noise::RayResidual> {
     }
 }
 
-/// σ pooled and per scan, and per scan whether it passed the single-view test.
-#[allow(clippy::type_complexity)]
+/// What `noise_sigma: auto` measured.
+struct SigmaEstimate {
+    /// σ pooled over the scans.
+    sigma: f64,
+    /// Per scan, `None` where it gave no residuals.
+    per_scan: Vec<Option<f64>>,
+    /// Per scan, whether it passed the single-view test.
+    single_view: Vec<bool>,
+    /// An unstructured cloud's calibration factor ([`noise::cloud_calibration`]).
+    calibration: Option<f64>,
+}
+
+/// σ pooled and per scan, per scan whether it passed the single-view test, and an
+/// unstructured cloud's calibration.
 fn estimate_sigma(
     scans: &[ScanInput<'_>],
     indexes: &[ScanIndex],
     k_min: usize,
-) -> Result<(f64, Vec<Option<f64>>, Vec<bool>), PipelineError> {
+) -> Result<SigmaEstimate, PipelineError> {
     let k = noise::residual_neighbors(k_min);
     let mut pooled = Vec::new();
     let mut per_scan = Vec::with_capacity(scans.len());
     let mut single = Vec::with_capacity(scans.len());
     let unstructured = is_unstructured(scans);
+    let mut calibration = None;
     for (s, index) in scans.iter().zip(indexes) {
         let sample: Vec<usize> =
             noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
@@ -708,16 +728,17 @@ fn estimate_sigma(
         let single_view = !unstructured && noise::single_view(&residuals);
         single.push(single_view);
         let mut kept = if unstructured {
-            let planes: Vec<Option<noise::CloudPlane>> = sample
-                .par_iter()
-                .map_init(noise::ResidualScratch::default, |scratch, &i| {
-                    noise::cloud_plane(index, s.points, i, scratch)
-                })
-                .collect();
-            noise::cloud_residuals(&planes, |scratch, k, plane, band| {
-                noise::cloud_residual(index, s.points, sample[k], plane, band, scratch)
-            })
-            .unwrap_or_else(|| normal_residuals(s, index, &sample, k))
+            match noise::cloud_sample_residuals(index, s.points, &sample) {
+                Some((mut residuals, common)) => {
+                    let estimate = noise::sigma_of(&mut residuals.clone()).unwrap_or(0.0);
+                    calibration = noise::cloud_calibration(index, s.points, estimate, common);
+                    for r in &mut residuals {
+                        *r /= calibration.unwrap_or(1.0);
+                    }
+                    residuals
+                }
+                None => normal_residuals(s, index, &sample, k),
+            }
         } else if !single_view {
             // No usable ray space (a merged cloud, a wrong sensor position): residuals
             // along the PCA normal, leverage-corrected.
@@ -731,7 +752,12 @@ fn estimate_sigma(
     let sigma = noise::sigma_of(&mut pooled)
         .filter(|s| *s >= 0.0 && s.is_finite())
         .ok_or(PipelineError::SigmaEstimate)?;
-    Ok((sigma, per_scan, single))
+    Ok(SigmaEstimate {
+        sigma,
+        per_scan,
+        single_view: single,
+        calibration,
+    })
 }
 
 /// [`noise::normal_residual`]s of the `sample` points with `k` neighbours,

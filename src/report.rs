@@ -191,10 +191,13 @@ impl RunReport {
                         let _ = writeln!(
                             s,
                             "  unstructured cloud (one scan, no plausible sensor position): {}moves along the normals",
-                            if d.sigma_estimated {
-                                "σ from 3D neighbourhoods, "
-                            } else {
-                                ""
+                            match (d.sigma_estimated, d.sigma_calibration) {
+                                (true, Some(f)) if f < 1.0 => format!(
+                                    "σ from 3D neighbourhoods (× {:.3} for the estimator's bias, measured by simulation), ",
+                                    1.0 / f
+                                ),
+                                (true, _) => "σ from 3D neighbourhoods, ".to_string(),
+                                _ => String::new(),
                             }
                         );
                     }
