@@ -94,7 +94,7 @@ against the ground truth, print a markdown table.
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
                     neighbors.{k_min,k_max,radius_sigmas,thin_parts}, grid.{size,window,interpolation},
-                    normals.{method,inliers_only,crease_angle,subsets,threshold,seed},
+                    normals.{method,inliers_only,crease_angle,crease_snap,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
                     the first noise level, 1 %; the full product took 46 min here)
@@ -657,6 +657,7 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             }
             "normals.inliers_only" => p.normals.inliers_only = parse_bool(k, v)?,
             "normals.crease_angle" => p.normals.crease_angle = parse_num(k, v)?,
+            "normals.crease_snap" => p.normals.crease_snap = parse_bool(k, v)?,
             "normals.subsets" => p.normals.subsets = parse_num(k, v)?,
             "normals.threshold" => p.normals.threshold = parse_num(k, v)?,
             "normals.seed" => p.normals.seed = parse_num(k, v)?,

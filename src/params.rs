@@ -188,6 +188,10 @@ pub struct NormalParams {
     /// resampling (a bilateral weight on normals, 0 or 1). In (0, 90]; 90 leaves none out.
     /// Default 45 (`docs/algorithm.md`, "Near sharp edges").
     pub crease_angle: f64,
+    /// With the crease test on: where the neighbours it leaves out form a second face, a
+    /// moved point that lands nearer the other face or past the edge line goes to the
+    /// nearest point of the two faces' planes (`flow::crease`). Default true.
+    pub crease_snap: bool,
 }
 
 impl NormalParams {
@@ -324,6 +328,7 @@ impl Default for Params {
                 threshold: 2.5,
                 inliers_only: true,
                 crease_angle: 45.0,
+                crease_snap: true,
             },
             non_finite: NonFinitePolicy::Fail,
             fusion: FusionParams {

@@ -1,7 +1,8 @@
 //! Creases (issue 13): points near a sharp edge of a registered scan set stay on their
 //! own face, and their normals stay sharp. Synthetic 5-view sets of the analytic cube and
 //! the CAD part, 1 % depth noise, the true σ; the crease test (`normals.crease_angle`,
-//! default 45°) against the same run without it (90°).
+//! default 45°) against the same run without it (90°), and the snap to the faces' planes
+//! (`normals.crease_snap`) against the crease test alone.
 
 use beltrami::eval::{evaluate, EvalOptions, GroundTruth};
 use beltrami::mesh::{Mesh, MeshIndex, SegmentIndex};
@@ -40,7 +41,7 @@ struct NearEdges {
 /// A scan in the world frame: points, sensor position, rotation (row-major).
 type WorldScan = (Vec<[f64; 3]>, [f64; 3], [[f64; 3]; 3]);
 
-fn run(set: &SynthSet, crease_angle: f64) -> NearEdges {
+fn run(set: &SynthSet, crease_angle: f64, snap: bool) -> NearEdges {
     let world: Vec<WorldScan> = set
         .scans
         .iter()
@@ -73,6 +74,7 @@ fn run(set: &SynthSet, crease_angle: f64) -> NearEdges {
         ..Params::default()
     };
     params.normals.crease_angle = crease_angle;
+    params.normals.crease_snap = snap;
     let targets: Vec<usize> = (0..inputs.len()).collect();
     let out = denoise(&inputs, &targets, &params, &Silent).unwrap();
     let noisy: Vec<[f64; 3]> = world.iter().flat_map(|w| w.0.iter().copied()).collect();
@@ -120,16 +122,17 @@ fn run(set: &SynthSet, crease_angle: f64) -> NearEdges {
     }
 }
 
-/// Measured (120 rays, seed 0): on the crease 0.527 with the test, 0.573 without (cube),
-/// 0.516 and 0.571 (CAD); within 3 σ 0.452 and 0.478, 0.443 and 0.472; normal error near
-/// the edges 18.7° and 21.1°, 18.0° and 18.9°. (At 100 rays, seed 7, the CAD part came out
+/// Measured (120 rays, seed 0), the default (crease test and snap) against neither: on
+/// the crease 0.409 against 0.573 (cube), 0.461 and 0.571 (CAD); within 3 σ 0.342 and
+/// 0.478, 0.375 and 0.472; normal error near the edges 12.6° and 21.1°, 13.1° and 18.9°.
+/// The crease test alone gave 0.527, 0.516; 0.452, 0.443; 18.7°, 18.0°. (At 100 rays, seed 7, the CAD part came out
 /// worse with the test, 0.534 against 0.493 within 3 σ: the gain shrinks on sparse scans.)
 #[test]
 fn points_near_creases_stay_on_their_faces() {
     for shape in ["cube", "cad"] {
         let set = scan_set(shape, 0);
-        let with = run(&set, Params::default().normals.crease_angle);
-        let without = run(&set, 90.0);
+        let with = run(&set, Params::default().normals.crease_angle, true);
+        let without = run(&set, 90.0, true);
         let line = format!(
             "{shape}: on the crease {:.3} (without the test {:.3}), within 3σ {:.3} ({:.3}), \
              normal error near edges {:.2}° ({:.2}°)",
@@ -147,5 +150,33 @@ fn points_near_creases_stay_on_their_faces() {
         assert!(with.on_crease <= 0.95 * without.on_crease, "{line}");
         assert!(with.near <= 0.97 * without.near, "{line}");
         assert!(with.normal_deg < without.normal_deg, "{line}");
+    }
+}
+
+/// The snap to the faces' planes (`normals.crease_snap`, default on) against the crease
+/// test alone. Measured (120 rays, seed 0): on the crease 0.409 against 0.527 (cube),
+/// 0.461 against 0.516 (CAD); within 3 σ 0.342 and 0.452, 0.375 and 0.443; normal error
+/// near the edges 12.6° and 18.7°, 13.1° and 18.0°.
+#[test]
+fn points_past_a_crease_go_back_to_its_faces() {
+    for shape in ["cube", "cad"] {
+        let set = scan_set(shape, 0);
+        let angle = Params::default().normals.crease_angle;
+        let with = run(&set, angle, true);
+        let without = run(&set, angle, false);
+        let line = format!(
+            "{shape}: on the crease {:.3} (crease test alone {:.3}), within 3σ {:.3} ({:.3}), \
+             normal error near edges {:.2}° ({:.2}°)",
+            with.on_crease,
+            without.on_crease,
+            with.near,
+            without.near,
+            with.normal_deg,
+            without.normal_deg
+        );
+        eprintln!("{line}");
+        assert!(with.on_crease <= 0.95 * without.on_crease, "{line}");
+        assert!(with.near <= 0.9 * without.near, "{line}");
+        assert!(with.normal_deg <= without.normal_deg - 3.0, "{line}");
     }
 }

@@ -508,6 +508,7 @@ const NORMAL_KEYS: &[&str] = &[
     "threshold",
     "inliers_only",
     "crease_angle",
+    "crease_snap",
 ];
 
 const TOP_KEYS: &[&str] = &["version", "params", "jobs"];
@@ -1159,6 +1160,15 @@ impl Checker {
                     "normals.crease_angle",
                     Checker::read_f64,
                     |p, v| p.normals.crease_angle = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "crease_snap",
+                    "normals.crease_snap",
+                    Checker::read_bool,
+                    |p, v| p.normals.crease_snap = v,
                 );
             }
         }
