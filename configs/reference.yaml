@@ -32,7 +32,7 @@ params:                           # defaults for every job; a job's own `params`
     threshold: 2.5                # robust: inlier threshold in robust σ (never below σ), 1 to 10
     inliers_only: true            # robust: resample only the inliers (edge-aware)
     crease_angle: 45              # degrees; neighbours whose normal is further off leave the fits (90: none)
-    crease_snap: true             # a point landing past a crease goes to the nearest point of its two faces' planes
+    crease_snap: auto             # on | off | auto (on for registered sets, off for one unstructured cloud): a point landing past a crease goes to its two faces' planes
   non_finite: fail                # NaN/infinite input coordinates: fail (refuse the scan) | drop (drop them, with a warning)
   fusion:
     mode: robust                  # robust (Tukey biweight of all scans' heights on max(σ, scale)) | guarded (each height refused beyond 3σ of the point)

@@ -657,7 +657,14 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             }
             "normals.inliers_only" => p.normals.inliers_only = parse_bool(k, v)?,
             "normals.crease_angle" => p.normals.crease_angle = parse_num(k, v)?,
-            "normals.crease_snap" => p.normals.crease_snap = parse_bool(k, v)?,
+            "normals.crease_snap" => {
+                p.normals.crease_snap = match v.as_str() {
+                    "on" => beltrami::params::CreaseSnap::On,
+                    "off" => beltrami::params::CreaseSnap::Off,
+                    "auto" => beltrami::params::CreaseSnap::Auto,
+                    _ => bail!("--set {k}: '{v}' is not on, off or auto"),
+                }
+            }
             "normals.subsets" => p.normals.subsets = parse_num(k, v)?,
             "normals.threshold" => p.normals.threshold = parse_num(k, v)?,
             "normals.seed" => p.normals.seed = parse_num(k, v)?,

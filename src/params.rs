@@ -48,6 +48,20 @@ pub enum ThinParts {
     Auto,
 }
 
+/// The crease snap (`normals.crease_snap`, `flow::crease`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CreaseSnap {
+    /// A point moved past a crease goes to the nearest point of its two faces' planes.
+    On,
+    /// No snap.
+    Off,
+    /// `on` for registered scan sets, `off` for a single unstructured cloud: there, at 2–3 %
+    /// noise, stray normals make false faces (P2M 5–10 % worse on the bunny, CAD part and
+    /// chair rows of `docs/results.md`).
+    Auto,
+}
+
 /// How scattered heights are resampled onto the local grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -190,8 +204,8 @@ pub struct NormalParams {
     pub crease_angle: f64,
     /// With the crease test on: where the neighbours it leaves out form a second face, a
     /// moved point that lands nearer the other face or past the edge line goes to the
-    /// nearest point of the two faces' planes (`flow::crease`). Default true.
-    pub crease_snap: bool,
+    /// nearest point of the two faces' planes (`flow::crease`). Default `auto`.
+    pub crease_snap: CreaseSnap,
 }
 
 impl NormalParams {
@@ -328,7 +342,7 @@ impl Default for Params {
                 threshold: 2.5,
                 inliers_only: true,
                 crease_angle: 45.0,
-                crease_snap: true,
+                crease_snap: CreaseSnap::Auto,
             },
             non_finite: NonFinitePolicy::Fail,
             fusion: FusionParams {

@@ -29,8 +29,8 @@ use crate::normals::{
     UNSTABLE_PLANARITY,
 };
 use crate::params::{
-    ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
-    NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
+    ConsensusHeights, CreaseSnap, DisagreementScale, FusionMode, Interpolation, MoveDirection,
+    NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -931,6 +931,8 @@ struct Flow {
     wide: Option<NeighborLists>,
     /// `cos(normals.crease_angle)`; `None` at 90° (no neighbour left out).
     crease_cos: Option<f64>,
+    /// `normals.crease_snap` resolved for the job.
+    crease_snap: bool,
 }
 
 struct RunResult {
@@ -1082,6 +1084,11 @@ impl Flow {
             wide: None,
             crease_cos: (params.normals.crease_angle < 90.0)
                 .then(|| params.normals.crease_angle.to_radians().cos()),
+            crease_snap: match params.normals.crease_snap {
+                CreaseSnap::On => true,
+                CreaseSnap::Off => false,
+                CreaseSnap::Auto => !is_unstructured(scans),
+            },
         }
     }
 
@@ -1409,7 +1416,7 @@ impl Flow {
         use crate::flow::crease::{Crease, FacePlane, Nearest};
         let min_cos = self
             .crease_cos
-            .filter(|_| iteration > 0 && self.params.normals.crease_snap)?;
+            .filter(|_| iteration > 0 && self.crease_snap)?;
         let mine = union
             .iter()
             .zip(keep)

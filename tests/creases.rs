@@ -6,7 +6,7 @@
 
 use beltrami::eval::{evaluate, EvalOptions, GroundTruth};
 use beltrami::mesh::{Mesh, MeshIndex, SegmentIndex};
-use beltrami::params::{NoiseSigma, Params};
+use beltrami::params::{CreaseSnap, NoiseSigma, Params};
 use beltrami::pipeline::{denoise, ScanInput, Silent};
 use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views};
 use nalgebra::Vector3;
@@ -74,7 +74,11 @@ fn run(set: &SynthSet, crease_angle: f64, snap: bool) -> NearEdges {
         ..Params::default()
     };
     params.normals.crease_angle = crease_angle;
-    params.normals.crease_snap = snap;
+    params.normals.crease_snap = if snap {
+        CreaseSnap::On
+    } else {
+        CreaseSnap::Off
+    };
     let targets: Vec<usize> = (0..inputs.len()).collect();
     let out = denoise(&inputs, &targets, &params, &Silent).unwrap();
     let noisy: Vec<[f64; 3]> = world.iter().flat_map(|w| w.0.iter().copied()).collect();

@@ -31,8 +31,9 @@ use serde_saphyr::{Location, Spanned};
 
 use crate::io::conf::{self, ConfError};
 use crate::params::{
-    ConsensusHeights, DisagreementScale, FusionMode, Interpolation, MoveDirection, NoiseSigma,
-    NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
+    ConsensusHeights, CreaseSnap, DisagreementScale, FusionMode, Interpolation, MoveDirection,
+    NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts,
+    UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -1167,7 +1168,7 @@ impl Checker {
                     &path,
                     "crease_snap",
                     "normals.crease_snap",
-                    Checker::read_bool,
+                    read_crease_snap,
                     |p, v| p.normals.crease_snap = v,
                 );
             }
@@ -2075,6 +2076,18 @@ fn read_own_height(cx: &mut Checker, node: &Node, path: &str) -> Option<OwnHeigh
         node,
         path,
         &[("point", OwnHeight::Point), ("quadric", OwnHeight::Quadric)],
+    )
+}
+
+fn read_crease_snap(cx: &mut Checker, node: &Node, path: &str) -> Option<CreaseSnap> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("on", CreaseSnap::On),
+            ("off", CreaseSnap::Off),
+            ("auto", CreaseSnap::Auto),
+        ],
     )
 }
 
