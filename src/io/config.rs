@@ -2418,6 +2418,28 @@ jobs:
         );
     }
 
+    /// `normals.crease_snap` takes `on`, `off` or `auto` (YAML's booleans are not among them).
+    #[test]
+    fn crease_snap_is_on_off_or_auto() {
+        let text = "\
+version: 1
+params:
+  normals: { crease_snap: true }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(&p, 3, "params.normals.crease_snap", "`on`, `off`, `auto`"),
+            "{p:#?}"
+        );
+        let off = text.replace("crease_snap: true", "crease_snap: off");
+        let c = parse_config(&off, &configs_dir().join("test.yaml")).unwrap();
+        assert_eq!(c.jobs[0].params.normals.crease_snap, CreaseSnap::Off);
+    }
+
     #[test]
     fn many_problems_are_reported_together() {
         let text = "\
