@@ -126,28 +126,34 @@ fn run(set: &SynthSet, crease_angle: f64, snap: bool) -> NearEdges {
     }
 }
 
+/// One line comparing two runs on `shape`, printed and returned for the assertions.
+fn compare(shape: &str, other: &str, with: &NearEdges, without: &NearEdges) -> String {
+    let line = format!(
+        "{shape}: on the crease {:.3} ({other} {:.3}), within 3σ {:.3} ({:.3}), \
+         normal error near edges {:.2}° ({:.2}°)",
+        with.on_crease,
+        without.on_crease,
+        with.near,
+        without.near,
+        with.normal_deg,
+        without.normal_deg
+    );
+    eprintln!("{line}");
+    line
+}
+
 /// Measured (120 rays, seed 0), the default (crease test and snap) against neither: on
 /// the crease 0.409 against 0.573 (cube), 0.461 and 0.571 (CAD); within 3 σ 0.342 and
 /// 0.478, 0.375 and 0.472; normal error near the edges 12.6° and 21.1°, 13.1° and 18.9°.
-/// The crease test alone gave 0.527, 0.516; 0.452, 0.443; 18.7°, 18.0°. (At 100 rays, seed 7, the CAD part came out
-/// worse with the test, 0.534 against 0.493 within 3 σ: the gain shrinks on sparse scans.)
+/// The crease test alone gave 0.527, 0.516; 0.452, 0.443; 18.7°, 18.0°. (At 100 rays,
+/// seed 7, the CAD part came out worse with the test, 0.534 against 0.493 within 3 σ: the gain shrinks on sparse scans.)
 #[test]
 fn points_near_creases_stay_on_their_faces() {
     for shape in ["cube", "cad"] {
         let set = scan_set(shape, 0);
         let with = run(&set, Params::default().normals.crease_angle, true);
         let without = run(&set, 90.0, true);
-        let line = format!(
-            "{shape}: on the crease {:.3} (without the test {:.3}), within 3σ {:.3} ({:.3}), \
-             normal error near edges {:.2}° ({:.2}°)",
-            with.on_crease,
-            without.on_crease,
-            with.near,
-            without.near,
-            with.normal_deg,
-            without.normal_deg
-        );
-        eprintln!("{line}");
+        let line = compare(shape, "without the test", &with, &without);
         // Points on the crease come at least 40 % closer to the surface, and closer
         // than without the test; so do the points within 3 σ; their normals are better.
         assert!(with.on_crease <= 0.6, "{line}");
@@ -168,17 +174,7 @@ fn points_past_a_crease_go_back_to_its_faces() {
         let angle = Params::default().normals.crease_angle;
         let with = run(&set, angle, true);
         let without = run(&set, angle, false);
-        let line = format!(
-            "{shape}: on the crease {:.3} (crease test alone {:.3}), within 3σ {:.3} ({:.3}), \
-             normal error near edges {:.2}° ({:.2}°)",
-            with.on_crease,
-            without.on_crease,
-            with.near,
-            without.near,
-            with.normal_deg,
-            without.normal_deg
-        );
-        eprintln!("{line}");
+        let line = compare(shape, "crease test alone", &with, &without);
         assert!(with.on_crease <= 0.95 * without.on_crease, "{line}");
         assert!(with.near <= 0.9 * without.near, "{line}");
         assert!(with.normal_deg <= without.normal_deg - 3.0, "{line}");
