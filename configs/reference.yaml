@@ -14,6 +14,7 @@ params:                           # defaults for every job; a job's own `params`
     size: 21                      # nodes per side M of the local height-map grid over [−R, R], odd, 5 to 201
     window: 7                     # patch window W = 2w + 1 (Eq. 1), odd, ≤ size − 4
     interpolation: linear         # resampling onto the grid: linear (Delaunay, reference) | splat (Gaussian)
+    triangulation: auto           # linear's triangles: scan (each scan's own, once per job) | point (per point and iteration) | auto (scan for registered sets)
   flow:
     beta: 6.0                     # dimensionless edge weight β (Eq. 3), ≥ 0
     dt: 0.25                      # time step in grid units, in (0, 0.25]

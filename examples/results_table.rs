@@ -93,7 +93,7 @@ against the ground truth, print a markdown table.
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
-                    neighbors.{k_min,k_max,radius_sigmas,thin_parts}, grid.{size,window,interpolation},
+                    neighbors.{k_min,k_max,radius_sigmas,thin_parts}, grid.{size,window,interpolation,triangulation},
                     normals.{method,inliers_only,crease_angle,crease_snap,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
@@ -646,6 +646,14 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
                     "linear" => Interpolation::Linear,
                     "splat" => Interpolation::Splat,
                     _ => bail!("--set {k}: '{v}' is not linear or splat"),
+                }
+            }
+            "grid.triangulation" => {
+                p.grid.triangulation = match v.as_str() {
+                    "scan" => beltrami::params::Triangulation::Scan,
+                    "point" => beltrami::params::Triangulation::Point,
+                    "auto" => beltrami::params::Triangulation::Auto,
+                    _ => bail!("--set {k}: '{v}' is not scan, point or auto"),
                 }
             }
             "normals.method" => {

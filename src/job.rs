@@ -98,8 +98,8 @@ pub enum JobError {
     /// bound, against the available memory its floor (`MemoryEstimate::minimum`).
     #[error("{}", memory_message(estimate, *needed, *target_points, budget))]
     Memory {
-        /// The estimate.
-        estimate: MemoryEstimate,
+        /// The estimate (boxed: it is large, and errors travel by value).
+        estimate: Box<MemoryEstimate>,
         /// Bytes compared with the budget (see [`MemoryCheck::needed`]).
         needed: u64,
         /// Target points.
@@ -609,7 +609,7 @@ pub fn check_memory(
     if let Some(b) = budget {
         if needed > b.bytes {
             return Err(JobError::Memory {
-                estimate,
+                estimate: Box::new(estimate),
                 needed,
                 target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
                 budget: b,
@@ -1369,7 +1369,7 @@ mod tests {
             true,
         );
         let err = |source| JobError::Memory {
-            estimate: e,
+            estimate: Box::new(e),
             needed: 5 << 20,
             target_points: 1000,
             budget: Budget {

@@ -72,6 +72,22 @@ pub enum Interpolation {
     Splat,
 }
 
+/// Which triangulation the `linear` resampling interpolates on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Triangulation {
+    /// Each scan's own: the 2D Delaunay triangulation of its points in its sensor's image
+    /// plane, made once per job (`grid::scan_mesh`); a point's channel falls back to
+    /// `point` where those triangles do not cover its centre stencil.
+    Scan,
+    /// A fresh 2D Delaunay triangulation of each channel's neighbours in the point's
+    /// tangent frame, at every point and iteration (the reference).
+    Point,
+    /// `scan` for registered scan sets, `point` for a single unstructured cloud (it has no
+    /// image plane).
+    Auto,
+}
+
 /// The local height-map grid (paper §III-B, design step 3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct GridParams {
@@ -81,6 +97,8 @@ pub struct GridParams {
     pub window: usize,
     /// Resampling method. Default `linear`.
     pub interpolation: Interpolation,
+    /// The triangulation of `linear`. Default `auto`.
+    pub triangulation: Triangulation,
 }
 
 impl GridParams {
@@ -322,6 +340,7 @@ impl Default for Params {
                 size: 21,
                 window: 7,
                 interpolation: Interpolation::Linear,
+                triangulation: Triangulation::Auto,
             },
             flow: FlowParams {
                 beta: 6.0,

@@ -20,6 +20,7 @@ use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, S
 use crate::flow::{fusion, sheet};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
+use crate::grid::scan_mesh::{self, Projection, ScanMesh};
 use crate::grid::splat::splat_block;
 use crate::interscan::{self, InterScan};
 use crate::neighborhood::{IndexError, NeighborLists, Scales, ScanIndex};
@@ -30,7 +31,8 @@ use crate::normals::{
 };
 use crate::params::{
     ConsensusHeights, CreaseSnap, DisagreementScale, FusionMode, Interpolation, MoveDirection,
-    NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
+    NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, Triangulation,
+    UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -146,6 +148,8 @@ pub struct PhaseTimings {
     pub scales_s: f64,
     /// Neighbour lists.
     pub neighbors_s: f64,
+    /// The scans' own triangulations (`grid.triangulation: scan`; 0 without).
+    pub meshes_s: f64,
     /// All iterations.
     pub iterations_s: f64,
 }
@@ -256,6 +260,8 @@ struct Setup {
     lists: NeighborLists,
     /// [`Flow::wide`].
     wide: Option<NeighborLists>,
+    /// [`Flow::meshes`].
+    meshes: Vec<Option<ScanMesh>>,
     timings: PhaseTimings,
 }
 
@@ -302,7 +308,7 @@ fn setup(
         matches!(params.noise_sigma, NoiseSigma::Auto) && sigma <= NOISELESS_EXTENT * extent(scans);
     // The single-view test comes with the σ estimate; with σ given it is run only where
     // `auto` needs it.
-    let line_of_sight = scans
+    let line_of_sight: Vec<bool> = scans
         .iter()
         .enumerate()
         .map(|(c, s)| match params.flow.direction {
@@ -445,6 +451,10 @@ fn setup(
     drop(indexes);
     timings.neighbors_s = clock.elapsed().as_secs_f64();
     go_on(observer)?;
+    let clock = Instant::now();
+    let meshes = scan_meshes(scans, &all, &offsets, &line_of_sight, params);
+    timings.meshes_s = clock.elapsed().as_secs_f64();
+    go_on(observer)?;
     Ok(Setup {
         sigma,
         input_inter_scan,
@@ -461,8 +471,48 @@ fn setup(
         all,
         lists,
         wide,
+        meshes,
         timings,
     })
+}
+
+/// Each scan's own triangulation where `grid.triangulation` resolves to `scan` (in its
+/// sensor's image plane: perspective from its sensor where the flow moves it along its
+/// lines of sight, else parallel along its frame's z axis, so that a scan without a
+/// usable sensor position is triangulated the same wherever its frame's origin lies), one scan at a time (the build's transient memory is
+/// then the largest scan's, `resources::MESH_BUILD_BYTES_PER_POINT`); empty for `point`.
+fn scan_meshes(
+    scans: &[ScanInput<'_>],
+    all: &[[f64; 3]],
+    offsets: &[usize],
+    line_of_sight: &[bool],
+    params: &Params,
+) -> Vec<Option<ScanMesh>> {
+    let wanted = params.grid.interpolation == Interpolation::Linear
+        && match params.grid.triangulation {
+            Triangulation::Scan => true,
+            Triangulation::Point => false,
+            Triangulation::Auto => !is_unstructured(scans),
+        };
+    if !wanted {
+        return Vec::new();
+    }
+    scans
+        .iter()
+        .zip(offsets)
+        .zip(line_of_sight)
+        .map(|((s, &base), &along_rays)| {
+            let points = &all[base..base + s.points.len()];
+            let projection = if along_rays {
+                Projection::Perspective { sensor: s.sensor }
+            } else {
+                Projection::Parallel {
+                    axis: [0, 1, 2].map(|r| s.rotation[r][2]),
+                }
+            };
+            ScanMesh::build(points, u32::try_from(base).ok()?, projection)
+        })
+        .collect()
 }
 
 /// One k-d tree per scan, in parallel.
@@ -501,6 +551,7 @@ pub fn denoise(
         all,
         lists,
         wide,
+        meshes,
         mut timings,
     } = setup(scans, targets, params, observer)?;
 
@@ -521,6 +572,7 @@ pub fn denoise(
         disagreement,
     );
     flow.wide = wide;
+    flow.meshes = meshes;
     let run = flow.run(all, &target_points, &lists, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
@@ -933,6 +985,8 @@ struct Flow {
     crease_cos: Option<f64>,
     /// `normals.crease_snap` resolved for the job.
     crease_snap: bool,
+    /// Per scan its own triangulation (`grid.triangulation: scan`), or empty.
+    meshes: Vec<Option<ScanMesh>>,
 }
 
 struct RunResult {
@@ -1002,6 +1056,10 @@ struct Scratch {
     sheet_keep: Vec<bool>,
     /// Per entry of `relative`: its position in the union.
     rel_index: Vec<u32>,
+    /// A channel's kept samples (point index, position in `xs`), and the triangles of its
+    /// scan's mesh among them.
+    mesh_keys: Vec<(u32, u32)>,
+    mesh_tris: Vec<[u32; 3]>,
 }
 
 impl Scratch {
@@ -1028,6 +1086,8 @@ impl Scratch {
             sheet_h: Vec::new(),
             sheet_keep: Vec::new(),
             rel_index: Vec::new(),
+            mesh_keys: Vec::new(),
+            mesh_tris: Vec::new(),
         }
     }
 }
@@ -1089,6 +1149,7 @@ impl Flow {
                 CreaseSnap::Off => false,
                 CreaseSnap::Auto => !is_unstructured(scans),
             },
+            meshes: Vec::new(),
         }
     }
 
@@ -1614,6 +1675,7 @@ impl Flow {
             s.xs.clear();
             s.ys.clear();
             s.hs.clear();
+            s.mesh_keys.clear();
             let mut bbox = [
                 f64::INFINITY,
                 f64::NEG_INFINITY,
@@ -1627,6 +1689,7 @@ impl Flow {
                     continue;
                 }
                 let (x, y, h) = local.to_local(&Vector3::from(cur[j as usize]));
+                s.mesh_keys.push((j, s.xs.len() as u32));
                 s.xs.push(x);
                 s.ys.push(y);
                 s.hs.push(h);
@@ -1656,16 +1719,45 @@ impl Flow {
             let values = &mut s.values[c * len..(c + 1) * len];
             let present = &mut s.present[c * len..(c + 1) * len];
             match self.params.grid.interpolation {
-                Interpolation::Linear => s.interpolator.interpolate_nodes(
-                    &s.xs,
-                    &s.ys,
-                    &s.hs,
-                    self.spacing,
-                    nb,
-                    &self.read,
-                    values,
-                    present,
-                ),
+                Interpolation::Linear => {
+                    // The scan's own triangles among the kept samples where they cover the
+                    // centre stencil; else a triangulation of the samples here.
+                    let mut covered = false;
+                    if let Some(mesh) = self.meshes.get(c).and_then(Option::as_ref) {
+                        // Coincident copies as one vertex: whichever of them is kept.
+                        for key in &mut s.mesh_keys {
+                            key.0 = mesh.canonical(key.0);
+                        }
+                        s.mesh_keys.sort_unstable();
+                        s.mesh_keys.dedup_by_key(|key| key.0);
+                        s.mesh_tris.clear();
+                        mesh.triangles_among(&s.mesh_keys, &mut s.mesh_tris);
+                        scan_mesh::rasterise(
+                            &s.xs,
+                            &s.ys,
+                            &s.hs,
+                            &s.mesh_tris,
+                            self.spacing,
+                            nb,
+                            &self.read,
+                            values,
+                            present,
+                        );
+                        covered = Channel { values, present }.takes_part(block);
+                    }
+                    if !covered {
+                        s.interpolator.interpolate_nodes(
+                            &s.xs,
+                            &s.ys,
+                            &s.hs,
+                            self.spacing,
+                            nb,
+                            &self.read,
+                            values,
+                            present,
+                        );
+                    }
+                }
                 Interpolation::Splat => {
                     let bw = self.bandwidth[c];
                     splat_block(
@@ -1841,7 +1933,7 @@ impl KernelBench {
         params: &Params,
     ) -> Result<Self, PipelineError> {
         let st = setup(scans, targets, params, &Silent)?;
-        let flow = Flow::new(
+        let mut flow = Flow::new(
             scans,
             params,
             &st.scales,
@@ -1850,6 +1942,7 @@ impl KernelBench {
             &st.line_of_sight,
             st.disagreement,
         );
+        flow.meshes = st.meshes;
         let normals = st
             .target_points
             .iter()

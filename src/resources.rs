@@ -16,7 +16,7 @@
 
 use serde::Serialize;
 
-use crate::params::{Params, ThinParts};
+use crate::params::{Interpolation, Params, ThinParts, Triangulation};
 
 /// Bytes per point of every scan: the file's positions (f64) and the posed copy the
 /// pipeline reads (f64).
@@ -35,6 +35,13 @@ pub const OUTCOME_BYTES_PER_TARGET: u64 = 24 + 24 + 1;
 /// (12), `normal_unstable` (1), `scan_index` (2), and the flattened world-frame positions
 /// and normals it is built from (48); plus the carried vertex properties.
 pub const OUTPUT_BYTES_PER_POINT: u64 = 24 + 12 + 1 + 2 + 48;
+/// Bytes per point of every scan's own triangulation (`grid.triangulation: scan`): about
+/// two triangles of three `u32` (24), a `u32` start (4), six incident-triangle `u32`s
+/// (24) and the `u32` of its coincident copies' first (4).
+pub const MESH_BYTES_PER_POINT: u64 = 24 + 4 + 24 + 4;
+/// Bytes per point of the largest scan while its triangulation is built (spade's
+/// half-edge structure and the image coordinates), on top of the meshes already made.
+pub const MESH_BUILD_BYTES_PER_POINT: u64 = 256;
 /// Bytes per neighbour-list entry (a `u32` point index).
 pub const BYTES_PER_ENTRY: u64 = 4;
 /// Bytes per target point of neighbour-list bookkeeping besides the counts (a `u64` start).
@@ -84,6 +91,10 @@ pub struct MemoryEstimate {
     pub outcome: u64,
     /// The largest output cloud while it is built.
     pub output: u64,
+    /// The scans' own triangulations (`grid.triangulation` other than `point` with
+    /// `linear` interpolation; counted for a single cloud too: an upper bound), and the
+    /// largest scan's while it is built.
+    pub meshes: u64,
 }
 
 /// Estimates the peak memory of denoising `scans` with `params`.
@@ -98,9 +109,11 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     let mut max_entries_per_point = 0u64;
     let mut merged_props = 0u64;
     let mut largest_scan_output = 0u64;
+    let mut largest_scan = 0u64;
     for s in scans {
         let n = s.points as u64;
         all_points = all_points.saturating_add(n);
+        largest_scan = largest_scan.max(n);
         inputs = inputs.saturating_add(
             n.saturating_mul(INPUT_BYTES_PER_POINT.saturating_add(s.property_bytes as u64)),
         );
@@ -146,6 +159,15 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     let neighbor_lists = lists(max_entries_per_point);
     let neighbor_lists_min = lists(min_entries_per_point);
     let search = all_points.saturating_mul(SEARCH_BYTES_PER_POINT);
+    let meshes = if params.grid.interpolation == Interpolation::Linear
+        && params.grid.triangulation != Triangulation::Point
+    {
+        all_points
+            .saturating_mul(MESH_BYTES_PER_POINT)
+            .saturating_add(largest_scan.saturating_mul(MESH_BUILD_BYTES_PER_POINT))
+    } else {
+        0
+    };
     let flow = targets.saturating_mul(FLOW_BYTES_PER_TARGET);
     let outcome = targets.saturating_mul(OUTCOME_BYTES_PER_TARGET);
     let output = if merged {
@@ -159,7 +181,7 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     let sum = |parts: &[u64]| parts.iter().fold(0u64, |a, &b| a.saturating_add(b));
     let peak = |lists: u64| {
         let searching = sum(&[inputs, search, LIST_COPIES.saturating_mul(lists)]);
-        let iterating = sum(&[inputs, search, lists, flow, outcome]);
+        let iterating = sum(&[inputs, search, lists, meshes, flow, outcome]);
         let writing = sum(&[inputs, outcome, output]);
         searching.max(iterating).max(writing)
     };
@@ -175,6 +197,7 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
         flow,
         outcome,
         output,
+        meshes,
     }
 }
 
@@ -383,12 +406,14 @@ mod tests {
         assert_eq!(e.flow, 1000 * FLOW_BYTES_PER_TARGET);
         assert_eq!(e.outcome, 1000 * OUTCOME_BYTES_PER_TARGET);
         assert_eq!(e.output, 1000 * (OUTPUT_BYTES_PER_POINT + 5));
+        // The scans' own triangulations, and the largest scan's while it is built.
+        assert_eq!(e.meshes, 1050 * 56 + 1000 * 256);
         // The search phase (two copies of the lists) is the peak with the upper bound;
         // at the floor the iterations are.
         assert_eq!(e.total, e.inputs + e.search + 2 * e.neighbor_lists);
         assert_eq!(
             e.minimum,
-            e.inputs + e.search + e.neighbor_lists_min + e.flow + e.outcome
+            e.inputs + e.search + e.neighbor_lists_min + e.meshes + e.flow + e.outcome
         );
         assert!(e.minimum < e.total);
         // Without a merged output the largest per-scan output counts (the same scan here).

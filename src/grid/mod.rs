@@ -2,4 +2,5 @@
 //! piecewise-linear on a 2D Delaunay triangulation (the reference) or a
 //! normalised Gaussian splat.
 pub mod delaunay;
+pub mod scan_mesh;
 pub mod splat;

@@ -33,7 +33,7 @@ use crate::io::conf::{self, ConfError};
 use crate::params::{
     ConsensusHeights, CreaseSnap, DisagreementScale, FusionMode, Interpolation, MoveDirection,
     NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts,
-    UpdateMode,
+    Triangulation, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -489,7 +489,7 @@ const PARAM_KEYS: &[&str] = &[
 ];
 const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff", "incidence"];
 const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas", "thin_parts"];
-const GRID_KEYS: &[&str] = &["size", "window", "interpolation"];
+const GRID_KEYS: &[&str] = &["size", "window", "interpolation", "triangulation"];
 const FLOW_KEYS: &[&str] = &[
     "beta",
     "dt",
@@ -1011,6 +1011,15 @@ impl Checker {
                     "grid.interpolation",
                     read_interpolation,
                     |p, v| p.grid.interpolation = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "triangulation",
+                    "grid.triangulation",
+                    read_triangulation,
+                    |p, v| p.grid.triangulation = v,
                 );
             }
         }
@@ -2049,6 +2058,18 @@ fn read_interpolation(cx: &mut Checker, node: &Node, path: &str) -> Option<Inter
     )
 }
 
+fn read_triangulation(cx: &mut Checker, node: &Node, path: &str) -> Option<Triangulation> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("scan", Triangulation::Scan),
+            ("point", Triangulation::Point),
+            ("auto", Triangulation::Auto),
+        ],
+    )
+}
+
 fn read_update(cx: &mut Checker, node: &Node, path: &str) -> Option<UpdateMode> {
     cx.read_enum(
         node,
@@ -2438,6 +2459,41 @@ jobs:
         let off = text.replace("crease_snap: true", "crease_snap: off");
         let c = parse_config(&off, &configs_dir().join("test.yaml")).unwrap();
         assert_eq!(c.jobs[0].params.normals.crease_snap, CreaseSnap::Off);
+    }
+
+    #[test]
+    fn triangulation_is_scan_point_or_auto() {
+        let text = "\
+version: 1
+params:
+  grid: { triangulation: delaunay }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(
+                &p,
+                3,
+                "params.grid.triangulation",
+                "`scan`, `point`, `auto`"
+            ),
+            "{p:#?}"
+        );
+        let point = text.replace("triangulation: delaunay", "triangulation: point");
+        let c = parse_config(&point, &configs_dir().join("test.yaml")).unwrap();
+        assert_eq!(c.jobs[0].params.grid.triangulation, Triangulation::Point);
+        let default = parse_config(
+            &text.replace("grid: { triangulation: delaunay }", "grid: {}"),
+            &configs_dir().join("test.yaml"),
+        )
+        .unwrap();
+        assert_eq!(
+            default.jobs[0].params.grid.triangulation,
+            Triangulation::Auto
+        );
     }
 
     #[test]

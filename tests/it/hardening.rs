@@ -235,18 +235,33 @@ fn survey_coordinates_give_the_same_result_as_local_ones() {
     };
     let with_world = sets(false, "w");
     let all_posed = sets(true, "p");
-    for (name, params, (local, survey), world_frame) in [
+    // The reference triangulation (`point`) must agree to rounding. The default (`scan`)
+    // triangulates each scan's image plane, where the rays of a range scan lie on a
+    // regular grid: a cell's four corners are cocircular to rounding, so which diagonal
+    // the Delaunay triangulation takes is decided by the last bits of the coordinates,
+    // which the shift changes (measured: 3.9e-6 σ here, against 5e-8 σ with `point`); it
+    // is held to 1e-4 σ.
+    for (name, params, (local, survey), world_frame, tolerance) in [
         (
             "given",
-            "noise_sigma: 0.01, flow: { iterations: 10 }",
+            "noise_sigma: 0.01, flow: { iterations: 10 }, grid: { triangulation: point }",
             &with_world,
             true,
+            1e-6,
         ),
         (
             "auto",
-            "noise_sigma: auto, flow: { iterations: 10 }",
+            "noise_sigma: auto, flow: { iterations: 10 }, grid: { triangulation: point }",
             &all_posed,
             false,
+            1e-6,
+        ),
+        (
+            "default",
+            "noise_sigma: 0.01, flow: { iterations: 10 }",
+            &with_world,
+            true,
+            1e-4,
         ),
     ] {
         let cfg_a = one_job_config(local, name, params);
@@ -290,7 +305,7 @@ fn survey_coordinates_give_the_same_result_as_local_ones() {
             "{name} σ: survey vs local, merged world frame: max |Δ| = {d:.3e} ({:.3e} σ)",
             d / sa
         );
-        assert!(d <= 1e-6 * sa, "{name}: max difference {d} (σ = {sa})");
+        assert!(d <= tolerance * sa, "{name}: max difference {d} (σ = {sa})");
         for i in 0..3 {
             let a = read(&local.dir.join(format!("out/{name}/scans/v{i}.ply")));
             let b = read(&survey.dir.join(format!("out/{name}/scans/v{i}.ply")));
@@ -301,7 +316,7 @@ fn survey_coordinates_give_the_same_result_as_local_ones() {
                 [0.0; 3]
             };
             let d = max_diff(&b.positions, &a.positions, shift);
-            assert!(d <= 1e-6 * sa, "{name}: scan {i}: max difference {d}");
+            assert!(d <= tolerance * sa, "{name}: scan {i}: max difference {d}");
         }
     }
 }
