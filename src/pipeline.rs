@@ -133,6 +133,11 @@ pub struct IterationStats {
     pub mean_channels: f64,
     /// Points whose fits left out the far side of a thin part (`neighbors.thin_parts`).
     pub thin_part: usize,
+    /// Channels resampled from their scan's own triangles (`grid.triangulation: scan`).
+    pub scan_triangulated: u64,
+    /// Channels resampled on a triangulation of the point's neighbours (`point`, or the
+    /// fallback of `scan` where the scan's triangles miss the centre stencil).
+    pub point_triangulated: u64,
 }
 
 /// Wall-clock seconds per phase.
@@ -1018,6 +1023,9 @@ struct PointResult {
     channels: u16,
     /// The far side of a thin part was left out.
     thin_part: bool,
+    /// Channels resampled from the scan's triangles, and on a triangulation of their own.
+    scan_triangulated: u16,
+    point_triangulated: u16,
 }
 
 /// Step 1's outcome: the point's normal, whether `Scratch::keep` filters the
@@ -1060,6 +1068,9 @@ struct Scratch {
     /// scan's mesh among them.
     mesh_keys: Vec<(u32, u32)>,
     mesh_tris: Vec<[u32; 3]>,
+    /// This point's channels resampled from the scan's triangles and on their own.
+    scan_triangulated: u16,
+    point_triangulated: u16,
 }
 
 impl Scratch {
@@ -1088,6 +1099,8 @@ impl Scratch {
             rel_index: Vec::new(),
             mesh_keys: Vec::new(),
             mesh_tris: Vec::new(),
+            scan_triangulated: 0,
+            point_triangulated: 0,
         }
     }
 }
@@ -1221,7 +1234,9 @@ impl Flow {
                             .enumerate()
                             .map(|(k, &(g, own))| {
                                 let t = ci * CHUNK + k;
-                                self.update_point(
+                                scratch.scan_triangulated = 0;
+                                scratch.point_triangulated = 0;
+                                let mut r = self.update_point(
                                     cur,
                                     lists,
                                     t,
@@ -1233,7 +1248,10 @@ impl Flow {
                                     normal_only,
                                     prev_all,
                                     scratch,
-                                )
+                                );
+                                r.scan_triangulated = scratch.scan_triangulated;
+                                r.point_triangulated = scratch.point_triangulated;
+                                r
                             })
                             .collect();
                         let d = done.fetch_add(chunk.len() as u64, Ordering::Relaxed)
@@ -1271,6 +1289,8 @@ impl Flow {
                     s.multi_channel += 1;
                 }
                 s.thin_part += usize::from(r.thin_part);
+                s.scan_triangulated += u64::from(r.scan_triangulated);
+                s.point_triangulated += u64::from(r.point_triangulated);
                 match r.status {
                     Status::Moved => {
                         positions[g] = r.position;
@@ -1376,6 +1396,8 @@ impl Flow {
             status,
             channels,
             thin_part: false,
+            scan_triangulated: 0,
+            point_triangulated: 0,
         };
         // 0–1. The point's own sheet and face, and its frame.
         let Some(frame) = self.frame(
@@ -1451,6 +1473,8 @@ impl Flow {
             status: Status::Moved,
             channels: taking,
             thin_part: frame.sheet_split,
+            scan_triangulated: 0,
+            point_triangulated: 0,
         }
     }
 
@@ -1744,8 +1768,10 @@ impl Flow {
                             present,
                         );
                         covered = Channel { values, present }.takes_part(block);
+                        s.scan_triangulated += u16::from(covered);
                     }
                     if !covered {
+                        s.point_triangulated += 1;
                         s.interpolator.interpolate_nodes(
                             &s.xs,
                             &s.ys,
@@ -2251,6 +2277,92 @@ mod tests {
         };
         assert_eq!(bits(&a), bits(&b));
         assert_eq!(a.report.sigma.to_bits(), b.report.sigma.to_bits());
+    }
+}
+
+#[cfg(test)]
+mod triangulation_tests {
+    use super::*;
+    use crate::params::NoiseSigma;
+    use crate::synthetic::{ring_sensors, scan, Shape};
+
+    /// A scan's noisy points and their noiseless originals.
+    type View = (Vec<[f64; 3]>, Vec<[f64; 3]>);
+
+    /// Each scan's own triangulation resamples most channels and denoises as well as a
+    /// fresh triangulation per point (a cube: faces and creases), on any thread count.
+    #[test]
+    fn scan_triangles_denoise_as_well_as_per_point_ones() {
+        let shape = Shape::Cube { half: 1.0 };
+        let sigma = 0.01;
+        let mut rng = Rng::new(11);
+        let sensors = ring_sensors(4, 5.0, 0.4, 70, 0.6);
+        let views: Vec<View> = sensors
+            .iter()
+            .map(|s| scan(&shape, s, sigma, &mut rng))
+            .collect();
+        let inputs: Vec<ScanInput<'_>> = views
+            .iter()
+            .zip(&sensors)
+            .map(|((noisy, _), s)| ScanInput {
+                name: "v",
+                points: noisy,
+                sensor: s.position,
+                rotation: IDENTITY_ROTATION,
+                weight: None,
+                sigma: None,
+            })
+            .collect();
+        let targets: Vec<usize> = (0..inputs.len()).collect();
+        let run = |triangulation, threads| {
+            let mut params = Params::default();
+            params.noise_sigma = NoiseSigma::Given(sigma);
+            params.grid.triangulation = triangulation;
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| denoise(&inputs, &targets, &params, &Silent).unwrap())
+        };
+        let rms = |o: &Outcome| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for (out, (_, clean)) in o.positions.iter().zip(&views) {
+                for (p, q) in out.iter().zip(clean) {
+                    sum += (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>();
+                    n += 1;
+                }
+            }
+            (sum / n as f64).sqrt()
+        };
+        let (scan_run, point_run) = (run(Triangulation::Scan, 2), run(Triangulation::Point, 2));
+        let last = |o: &Outcome| o.report.iterations.last().cloned().unwrap();
+        let (a, b) = (last(&scan_run), last(&point_run));
+        let share =
+            a.scan_triangulated as f64 / (a.scan_triangulated + a.point_triangulated) as f64;
+        let (ra, rb) = (rms(&scan_run), rms(&point_run));
+        eprintln!(
+            "scan triangles for {share:.3} of the channels; RMS error scan {ra:.4e}, point {rb:.4e}"
+        );
+        assert!(share > 0.6, "{share}");
+        assert_eq!(b.scan_triangulated, 0);
+        let noisy = {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for (p, q) in views.iter().flat_map(|(a, b)| a.iter().zip(b)) {
+                sum += (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>();
+                n += 1;
+            }
+            (sum / n as f64).sqrt()
+        };
+        assert!(ra < 0.6 * noisy, "{ra} vs noisy {noisy}");
+        assert!((ra / rb - 1.0).abs() < 0.03, "{ra} vs {rb}");
+        let bits = |o: &Outcome| {
+            o.positions
+                .iter()
+                .flatten()
+                .flat_map(|p| p.map(f64::to_bits))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&scan_run), bits(&run(Triangulation::Scan, 1)));
     }
 }
 

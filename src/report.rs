@@ -176,6 +176,15 @@ impl RunReport {
                             r.target_points,
                             last.mean_channels,
                         );
+                        let (scan, point) = (last.scan_triangulated, last.point_triangulated);
+                        if scan > 0 {
+                            let _ = writeln!(
+                                s,
+                                "  resampling (last iteration): {:.1} % of {} channels from their scan's own triangles, the rest on triangles of the point's neighbours",
+                                100.0 * scan as f64 / (scan + point) as f64,
+                                scan + point,
+                            );
+                        }
                         if last.degenerate_normal > 0 || last.non_finite > 0 {
                             let _ = writeln!(
                                 s,
