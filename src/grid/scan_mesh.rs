@@ -243,6 +243,7 @@ fn orient(ax: f64, ay: f64, bx: f64, by: f64, cx: f64, cy: f64) -> f64 {
 /// `(a, b)` at `((a − c)s, (b − c)s)`, `c = (nb − 1)/2`, with `wanted[a * nb + b]`: a node
 /// inside (or on the edge of) a triangle gets `values` = the interpolated height and
 /// `present = true` (the first such triangle in order); every other node is missing.
+/// Triangles turned over against the majority's orientation are left out.
 #[allow(clippy::too_many_arguments)]
 pub fn rasterise(
     xs: &[f64],
@@ -273,7 +274,23 @@ pub fn rasterise(
             t
         }
     };
+    // The scan's triangles keep one orientation in its image plane; seen in the point's
+    // tangent plane, a triangle whose samples the noise (or a fold of the surface) carried
+    // across one another turns over and would overlap its neighbours: it is left out.
+    let signed = |t: &[u32; 3]| {
+        let [i0, i1, i2] = t.map(|k| k as usize);
+        orient(xs[i0], ys[i0], xs[i1], ys[i1], xs[i2], ys[i2])
+    };
+    let positive = triangles.iter().filter(|t| signed(t) > 0.0).count();
+    let majority = if 2 * positive >= triangles.len() {
+        1.0
+    } else {
+        -1.0
+    };
     for t in triangles {
+        if signed(t) * majority <= 0.0 {
+            continue;
+        }
         let [i0, i1, i2] = t.map(|k| k as usize);
         let (u0, u1, u2) = (xs[i0] * inv + c, xs[i1] * inv + c, xs[i2] * inv + c);
         let (v0, v1, v2) = (ys[i0] * inv + c, ys[i1] * inv + c, ys[i2] * inv + c);
