@@ -1713,7 +1713,9 @@ impl Flow {
                     continue;
                 }
                 let (x, y, h) = local.to_local(&Vector3::from(cur[j as usize]));
-                s.mesh_keys.push((j, s.xs.len() as u32));
+                if !self.meshes.is_empty() {
+                    s.mesh_keys.push((j, s.xs.len() as u32));
+                }
                 s.xs.push(x);
                 s.ys.push(y);
                 s.hs.push(h);

@@ -184,11 +184,6 @@ impl ScanMesh {
         self.triangles.is_empty()
     }
 
-    /// Bytes held (for the memory estimate).
-    pub fn bytes(&self) -> usize {
-        12 * self.triangles.len() + 4 * (self.rep.len() + self.start.len() + self.incident.len())
-    }
-
     /// The point that stands for global point `j` among its coincident copies (the
     /// first), as [`Self::triangles_among`] wants its keys; `j` itself outside this scan.
     pub fn canonical(&self, j: u32) -> u32 {
