@@ -191,6 +191,22 @@ pub struct JobReport {
     pub poses: Option<PosesOutput>,
     /// Warnings and notes (ignored PLY elements, dropped points).
     pub notes: Vec<String>,
+    /// The target scans' points before and after, with `RunOptions::keep_points`
+    /// (for the visual report; never serialised).
+    #[serde(skip)]
+    pub points: Option<Box<JobPoints>>,
+}
+
+/// Per-point data of a finished job, for the visual report: per target scan (in
+/// `targets` order), in the job's local frame (world − `origin`).
+#[derive(Debug, Clone, Default)]
+pub struct JobPoints {
+    /// Input positions.
+    pub before: Vec<Vec<[f64; 3]>>,
+    /// Denoised positions.
+    pub after: Vec<Vec<[f64; 3]>>,
+    /// What the last iteration did at each point.
+    pub last: Vec<Vec<pipeline::PointState>>,
 }
 
 /// The config of refined poses a job wrote (`output.poses`).
@@ -499,6 +515,8 @@ pub struct RunOptions<'a> {
     /// with [`JobError::Interrupted`] and writes nothing. Once the computation has
     /// finished the job writes its outputs regardless.
     pub cancel: Option<&'a AtomicBool>,
+    /// Keep the target scans' points in [`JobReport::points`] (`--html`).
+    pub keep_points: bool,
 }
 
 /// The memory check made before the computation.
@@ -911,6 +929,17 @@ pub fn run_job_with(
         }
     }
 
+    let points = options.keep_points.then(|| {
+        Box::new(JobPoints {
+            before: spec
+                .targets
+                .iter()
+                .map(|&t| scans[t].world.clone())
+                .collect(),
+            after: std::mem::take(&mut outcome.positions),
+            last: std::mem::take(&mut outcome.last),
+        })
+    });
     let report = &outcome.report;
     let scan_reports = scans
         .iter()
@@ -946,6 +975,7 @@ pub fn run_job_with(
         outputs,
         poses: poses_output,
         notes,
+        points,
     })
 }
 

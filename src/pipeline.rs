@@ -234,8 +234,20 @@ pub struct Outcome {
     pub normals: Vec<Vec<[f64; 3]>>,
     /// Per target scan: whether the final normal was flagged unstable.
     pub unstable: Vec<Vec<bool>>,
+    /// Per target scan, per point: what the last iteration did there (for the visual
+    /// report's histograms; not written to any output).
+    pub last: Vec<Vec<PointState>>,
     /// What was measured.
     pub report: DenoiseReport,
+}
+
+/// One point's outcome in the last iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PointState {
+    /// Channels that took part.
+    pub channels: u16,
+    /// Moved or held, and why.
+    pub status: Status,
 }
 
 /// `Err(Cancelled)` once the observer asks to stop.
@@ -589,6 +601,7 @@ pub fn denoise(
     let mut positions = Vec::with_capacity(targets.len());
     let mut normals = Vec::with_capacity(targets.len());
     let mut unstable = Vec::with_capacity(targets.len());
+    let mut last = Vec::with_capacity(targets.len());
     let mut t = 0;
     for &c in targets {
         let n = scans[c].points.len();
@@ -615,6 +628,7 @@ pub fn denoise(
                 .map(|&p| p > UNSTABLE_PLANARITY)
                 .collect(),
         );
+        last.push(run.last.get(t..t + n).unwrap_or_default().to_vec());
         t += n;
     }
     let unstable_normals = unstable.iter().flatten().filter(|&&u| u).count();
@@ -622,6 +636,7 @@ pub fn denoise(
         positions,
         normals,
         unstable,
+        last,
         report: DenoiseReport {
             sigma,
             sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
@@ -1002,14 +1017,20 @@ struct RunResult {
     stopped_early: bool,
     /// The observer asked to stop; the other fields are incomplete.
     cancelled: bool,
+    /// Per target point: the last iteration's channels and status.
+    last: Vec<PointState>,
 }
 
 /// What happened to one point in one iteration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Status {
+pub enum Status {
+    /// It moved.
     Moved,
+    /// Held: no channel covered its centre.
     HeldNoCoverage,
+    /// Held: its neighbourhood has no defined normal.
     Degenerate,
+    /// Held: its update was not finite.
     NonFinite,
 }
 
@@ -1271,6 +1292,7 @@ impl Flow {
                     stats,
                     stopped_early,
                     cancelled: true,
+                    last: Vec::new(),
                 };
             }
             let mut s = IterationStats {
@@ -1324,6 +1346,13 @@ impl Flow {
             stats,
             stopped_early,
             cancelled: false,
+            last: results
+                .iter()
+                .map(|r| PointState {
+                    channels: r.channels,
+                    status: r.status,
+                })
+                .collect(),
         }
     }
 

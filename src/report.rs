@@ -1,5 +1,9 @@
 //! The run report: what each job of a run read, derived, did and wrote,
-//! serialised as JSON (`--report FILE.json`) and summarised for people.
+//! serialised as JSON (`--report FILE.json`) and summarised for people; [`html`]
+//! writes the visual report (`--html FILE`) with the renders of [`render`].
+
+pub mod html;
+pub mod render;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

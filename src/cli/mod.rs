@@ -2,6 +2,7 @@
 //! `synth` and `eval` live in their own files.
 
 mod eval;
+mod html;
 mod synth;
 
 use std::io::IsTerminal;
@@ -73,6 +74,10 @@ struct Common {
     /// so it always says which jobs have finished (what --skip-existing reads).
     #[arg(long, value_name = "FILE.json")]
     report: Option<PathBuf>,
+    /// Write the visual report to this file: one self-contained HTML page with renders
+    /// before/after and plots per job (docs/report.md); written when the run ends.
+    #[arg(long, value_name = "FILE.html")]
+    html: Option<PathBuf>,
     /// No progress bar and no summary on stderr (errors are still printed).
     #[arg(long, short)]
     quiet: bool,
@@ -255,6 +260,11 @@ fn install_interrupt_handler() {
 
 /// Refuses a report path that is an input, an output or the config of a job.
 fn check_report_path(path: &Path, config: Option<&Path>, jobs: &[JobSpec]) -> Result<()> {
+    check_path("--report", path, config, jobs)
+}
+
+/// Refuses a path given to `flag` that is an input, an output or the config of a job.
+fn check_path(flag: &str, path: &Path, config: Option<&Path>, jobs: &[JobSpec]) -> Result<()> {
     let mut files: Vec<(PathBuf, &str)> = Vec::new();
     if let Some(c) = config {
         files.push((c.to_path_buf(), "the config"));
@@ -270,7 +280,7 @@ fn check_report_path(path: &Path, config: Option<&Path>, jobs: &[JobSpec]) -> Re
     for (f, what) in files {
         if job::same_file(path, &f) {
             bail!(
-                "--report {}: is {what} ({}); refusing to overwrite it",
+                "{flag} {}: is {what} ({}); refusing to overwrite it",
                 path.display(),
                 f.display()
             );
@@ -289,6 +299,7 @@ fn run_jobs(
     if let Some(path) = &common.report {
         check_report_path(path, config.as_deref(), jobs)?;
     }
+    let mut visuals = html::Visuals::new(common, config.as_deref(), jobs)?;
     let previous = match (&common.report, skip_existing) {
         (Some(path), true) => report::read_previous(path)?,
         _ => Vec::new(),
@@ -311,6 +322,7 @@ fn run_jobs(
         ascii: common.ascii,
         max_memory: common.max_memory,
         cancel: Some(&CANCEL),
+        keep_points: visuals.wanted(),
     };
     for (i, spec) in jobs.iter().enumerate() {
         if CANCEL.load(Ordering::SeqCst) {
@@ -338,8 +350,11 @@ fn run_jobs(
         update_report(common, &report);
         let observer = BarObserver::new(&spec.name, show);
         let clock = Instant::now();
-        let result = job::run_job_with(spec, &options, &observer);
+        let mut result = job::run_job_with(spec, &options, &observer);
         observer.finish();
+        if let Ok(r) = &mut result {
+            visuals.take(i, r);
+        }
         let seconds = clock.elapsed().as_secs_f64();
         report.jobs[i] = match result {
             Ok(r) => JobEntry {
@@ -378,6 +393,7 @@ fn run_jobs(
     if let Some(path) = &common.report {
         write_json(path, &report, "report")?;
     }
+    visuals.write(&report)?;
     if !common.quiet {
         say_raw(&report.summary());
     }
