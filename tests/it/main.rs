@@ -8,4 +8,5 @@ mod other_tools;
 mod parsers;
 mod poses;
 mod quality;
+mod report_html;
 mod support;
