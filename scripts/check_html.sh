@@ -22,11 +22,15 @@ fi
 
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-# The report has no script of its own: the check is appended to a copy, so the file
-# under test is loaded as written, with one listener added after it.
-cp "$report" "$work/page.html"
-cat >>"$work/page.html" <<'JS'
+# The report has no script of its own: the check goes into a copy, first thing in its
+# <head>, so it sees every error of the page (console.error, uncaught exceptions, images
+# that fail to load) and runs its image check once the page has loaded.
+cat >"$work/check.js" <<'JS'
 <script>
+window.__errors = [];
+const __consoleError = console.error;
+console.error = function (...args) { window.__errors.push(args.join(' ')); __consoleError.apply(console, args); };
+window.addEventListener('error', e => { window.__errors.push(e.message || ('failed to load ' + (e.target && (e.target.id || e.target.tagName)))); }, true);
 window.addEventListener('load', () => {
   const parts = [];
   let bad = 0;
@@ -51,11 +55,17 @@ window.addEventListener('load', () => {
     } catch (e) { parts.push(img.id + ':' + e.name); bad++; }
   }
   const renders = imgs.filter(i => i.id === 'before' || i.id === 'after').length;
-  const ok = bad === 0 && renders >= 2;
-  document.title = (ok ? 'CHECK-OK' : 'CHECK-FAIL') + ` images=${imgs.length} svg=${document.querySelectorAll('svg').length} ` + parts.join(' ');
+  const errors = window.__errors.length;
+  const ok = bad === 0 && renders >= 2 && errors === 0;
+  document.title = (ok ? 'CHECK-OK' : 'CHECK-FAIL') + ` errors=${errors} images=${imgs.length} svg=${document.querySelectorAll('svg').length} ` + parts.join(' ');
 });
 </script>
 JS
+if grep -q '<head>' "$report"; then
+  awk -v f="$work/check.js" '!done && /<head>/ { sub(/<head>/, "<head>\n" ); print; while ((getline line < f) > 0) print line; done = 1; next } { print }' "$report" >"$work/page.html"
+else
+  cat "$work/check.js" "$report" >"$work/page.html"
+fi
 
 flags=(--headless --no-sandbox --disable-gpu --disable-quic --no-first-run
   --disable-background-networking --disable-component-update --disable-sync
@@ -63,10 +73,10 @@ flags=(--headless --no-sandbox --disable-gpu --disable-quic --no-first-run
   "--user-data-dir=$work/profile")
 "$browser" "${flags[@]}" --dump-dom "file://$work/page.html" >"$work/dom.html" 2>"$work/stderr.log" || true
 title=$(sed -n 's:.*<title>\(CHECK-[^<]*\)</title>.*:\1:p' "$work/dom.html" | head -n 1)
-# Chromium logs the page's console messages as CONSOLE lines; errors (and uncaught
-# exceptions) are the ones at ERROR level or saying Uncaught.
+# Chromium logs the page's console messages as CONSOLE lines (every level as INFO). The
+# report has no script and the check logs nothing, so any console message fails it.
 console=$(grep -E 'CONSOLE' "$work/stderr.log" || true)
-errors=$(printf '%s\n' "$console" | grep -E 'ERROR:CONSOLE|Uncaught|[Ee]rror' || true)
+errors=$console
 if [ -n "$shot" ]; then
   "$browser" "${flags[@]}" --hide-scrollbars --window-size=1400,2600 "--screenshot=$shot" \
     "file://$(realpath "$report")" >/dev/null 2>&1 || echo "check_html: screenshot failed" >&2
@@ -78,7 +88,7 @@ echo "check_html: browser: $("$browser" --version 2>/dev/null || echo unknown)"
 echo "check_html: page says: ${title:-<no result: the check did not run>}"
 if [ -n "$console" ]; then echo "check_html: console:"; printf '  %s\n' "$console"; fi
 if [ -z "$title" ] || [ "${title#CHECK-OK}" = "$title" ] || [ -n "$errors" ]; then
-  [ -n "$errors" ] && echo "check_html: console errors found"
+  [ -n "$errors" ] && echo "check_html: console messages found"
   echo "check_html: FAIL"
   exit 1
 fi

@@ -211,7 +211,7 @@ pre{background:#f6f6f6;padding:.6em;overflow-x:auto;white-space:pre-wrap}
 pre.error{background:#fbe3e3;color:#700}
 table{border-collapse:collapse;margin:.5em 0}td,th{padding:.15em .8em;text-align:left;border-bottom:1px solid #eee}
 .renders{display:flex;flex-wrap:wrap;gap:12px;align-items:flex-start}
-figure{margin:0;border:1px solid #ddd;padding:6px;background:#fff}
+figure{margin:0;border:1px solid #ddd;padding:6px;background:#fff;flex:1 1 460px;max-width:812px}
 figure img{display:block;max-width:100%;height:auto}
 figcaption{font-size:.85em;color:#444;max-width:800px}
 .plots{display:grid;grid-template-columns:repeat(auto-fill,minmax(480px,1fr));gap:12px;margin-top:12px}
@@ -910,7 +910,14 @@ fn num(v: f64) -> String {
             t
         }
     } else {
-        format!("{v:.3e}")
+        // 1.250e-4 → 1.25e-4, 1.000e-3 → 1e-3.
+        let t = format!("{v:.3e}");
+        match t.split_once('e') {
+            Some((m, e)) if m.contains('.') => {
+                format!("{}e{e}", m.trim_end_matches('0').trim_end_matches('.'))
+            }
+            _ => t,
+        }
     }
 }
 
@@ -995,7 +1002,9 @@ mod tests {
         assert_eq!(num(0.0), "0");
         assert_eq!(num(1.23456), "1.235");
         assert_eq!(num(1500.0), "1500");
-        assert_eq!(num(2.5e-4), "2.500e-4");
+        assert_eq!(num(2.5e-4), "2.5e-4");
+        assert_eq!(num(1e-3), "1e-3");
+        assert_eq!(num(-1.2345e6), "-1.234e6");
         assert_eq!(ticks(0.87), vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]);
         assert_eq!(ticks(0.0), vec![0.0, 1.0]);
         assert_eq!(esc("<a href=\"x\">&'"), "&lt;a href=&quot;x&quot;&gt;&amp;&#39;");

@@ -96,24 +96,13 @@ pub struct Camera {
 
 impl Camera {
     /// Fits a camera to the finite points of `clouds` for a `width × height` image
-    /// (5 % margin); `None` without a finite point or for an empty image.
+    /// (5 % margin; the farthest 0.1 % of points on each side of each axis may fall
+    /// outside); `None` without a finite point or for an empty image.
     pub fn fit(clouds: &[&[[f64; 3]]], width: usize, height: usize) -> Option<Camera> {
         if width == 0 || height == 0 {
             return None;
         }
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in clouds.iter().flat_map(|c| c.iter()) {
-            if p.iter().all(|v| v.is_finite()) {
-                for a in 0..3 {
-                    lo[a] = lo[a].min(p[a]);
-                    hi[a] = hi[a].max(p[a]);
-                }
-            }
-        }
-        if !lo[0].is_finite() {
-            return None;
-        }
+        let (lo, hi) = robust_box(clouds)?;
         let extent = [0, 1, 2].map(|a| hi[a] - lo[a]);
         // Thinnest axis: the view; of the other two, the longer one is the right.
         let mut axes = [0usize, 1, 2];
@@ -166,6 +155,38 @@ impl Camera {
         (self.toward + 0.45 * self.up - 0.3 * self.right).normalize()
     }
 }
+
+/// The bounding box of the finite points without the farthest [`OUTLIER_SHARE`] on each
+/// side of each axis (a stray point does not shrink the object), padded by
+/// [`BOX_PADDING`] of its extent.
+fn robust_box(clouds: &[&[[f64; 3]]]) -> Option<([f64; 3], [f64; 3])> {
+    let mut lo = [0.0; 3];
+    let mut hi = [0.0; 3];
+    for a in 0..3 {
+        let mut v: Vec<f64> = clouds
+            .iter()
+            .flat_map(|c| c.iter())
+            .filter(|p| p.iter().all(|x| x.is_finite()))
+            .map(|p| p[a])
+            .collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let cut = (v.len() as f64 * OUTLIER_SHARE).floor() as usize;
+        let (l, h) = (v[cut], v[v.len() - 1 - cut]);
+        let pad = BOX_PADDING * (h - l);
+        lo[a] = l - pad;
+        hi[a] = h + pad;
+    }
+    Some((lo, hi))
+}
+
+/// Share of points left out of the camera's box on each side of each axis.
+const OUTLIER_SHARE: f64 = 0.001;
+
+/// The camera's box is padded by this share of its extent on each side.
+const BOX_PADDING: f64 = 0.01;
 
 /// The length of the box `[lo, hi]` projected on the unit axis `axis`.
 fn extent_along(lo: &[f64; 3], hi: &[f64; 3], axis: &Vector3<f64>) -> f64 {
@@ -355,13 +376,15 @@ mod tests {
         let points = plane(120);
         let camera = Camera::fit(&[&points], 200, 150).unwrap();
         let (normals, spacing) = shading_normals(&points);
-        assert!((spacing - 1.0 / 119.0).abs() < 1e-3 * spacing.max(1e-9) + 1e-9);
+        // Rows 1/119 apart, columns 0.5/119: the nearest neighbour is a column away.
+        assert!((spacing - 0.5 / 119.0).abs() < 1e-9, "{spacing}");
         // The plane is viewed face on: the normal is ±z, the camera looks along z.
         assert!(normals.iter().all(|n| n[2].abs() > 0.999));
         let radius = splat_radius(&camera, spacing);
         let image = render(&camera, &[(&points, &normals)], radius, Colouring::Shaded);
-        // 1 × 0.5 fitted with a 10 % margin into 200 × 150: 180 × 90 pixels.
-        let expected = 180.0 * 90.0 / (200.0 * 150.0);
+        // 1 × 0.5 (less 0.1 % at each side, padded by 1 %) fitted with a 10 % margin
+        // into 200 × 150: about 177 × 89 pixels.
+        let expected = 177.0 * 89.0 / (200.0 * 150.0);
         let c = image.coverage(BACKGROUND);
         assert!((c - expected).abs() < 0.03, "coverage {c}, expected {expected}");
         // Uniformly lit: every covered pixel has the same colour, not the background.
