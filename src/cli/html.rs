@@ -24,7 +24,11 @@ impl Visuals {
     pub(crate) fn new(common: &Common, config: Option<&Path>, jobs: &[JobSpec]) -> Result<Self> {
         if let Some(path) = &common.html {
             super::check_path("--html", path, config, jobs)?;
-            if let Some(r) = common.report.as_deref().filter(|r| beltrami::job::same_file(path, r)) {
+            if let Some(r) = common
+                .report
+                .as_deref()
+                .filter(|r| beltrami::job::same_file(path, r))
+            {
                 bail!(
                     "--html {}: is the --report file ({}); give them different names",
                     path.display(),

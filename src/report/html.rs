@@ -139,7 +139,7 @@ pub fn job_visual(points: &JobPoints) -> Option<JobVisual> {
 fn pairs<'a>(
     clouds: &[&'a [[f64; 3]]],
     normals: &'a [(Vec<[f64; 3]>, f64)],
-) -> Vec<(&'a [[f64; 3]], &'a [[f64; 3]])> {
+) -> Vec<render::Splats<'a>> {
     clouds
         .iter()
         .zip(normals)
@@ -234,7 +234,9 @@ fn job_section(s: &mut String, i: usize, j: &JobEntry, visual: Option<&JobVisual
             facts_table(s, r);
             match visual {
                 Some(v) => renders(s, v),
-                None => s.push_str("<p>No renders (the points were not kept or have no finite coordinate).</p>\n"),
+                None => s.push_str(
+                    "<p>No renders (the points were not kept or have no finite coordinate).</p>\n",
+                ),
             }
             plots(s, r, visual);
             if !r.notes.is_empty() {
@@ -321,7 +323,10 @@ fn facts_table(s: &mut String, r: &JobReport) {
         ));
     }
     if let Some(last) = d.iterations.last() {
-        rows.push(("mean channels per point", format!("{:.2}", last.mean_channels)));
+        rows.push((
+            "mean channels per point",
+            format!("{:.2}", last.mean_channels),
+        ));
         rows.push((
             "held (last iteration)",
             format!(
@@ -432,11 +437,7 @@ fn plots(s: &mut String, r: &JobReport, visual: Option<&JobVisual>) {
                 Series {
                     name: "largest |δ|".into(),
                     colour: "#ff7f0e",
-                    values: d
-                        .iterations
-                        .iter()
-                        .map(|i| Some(i.max_abs_delta))
-                        .collect(),
+                    values: d.iterations.iter().map(|i| Some(i.max_abs_delta)).collect(),
                 },
             ],
         ));
@@ -467,9 +468,9 @@ fn plots(s: &mut String, r: &JobReport, visual: Option<&JobVisual>) {
     ));
     let c = &r.inter_scan;
     s.push_str(&bar_chart(
-        "Inter-scan residual per scan (median distance to the other scans' local planes)",
+        "Inter-scan residual per scan, before and after",
         "scan",
-        "residual (world units)",
+        "median distance to the others' planes",
         &names,
         &[
             Series {
@@ -514,7 +515,7 @@ fn plots(s: &mut String, r: &JobReport, visual: Option<&JobVisual>) {
         s.push_str(&histogram(
             "Held points per denoised scan (last iteration)",
             "scan",
-            "points held in place",
+            "points held",
             &targets,
             &[
                 Series {
@@ -753,7 +754,10 @@ pub fn line_chart(
     let (ticks, y): (Vec<f64>, Box<dyn Fn(f64) -> f64>) = if log {
         let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = values.iter().copied().fold(0.0, f64::max);
-        let (a, b) = (lo.log10().floor(), hi.log10().ceil().max(lo.log10().floor() + 1.0));
+        let (a, b) = (
+            lo.log10().floor(),
+            hi.log10().ceil().max(lo.log10().floor() + 1.0),
+        );
         let ticks = (a as i32..=b as i32).map(|e| 10f64.powi(e)).collect();
         (
             ticks,
@@ -939,8 +943,7 @@ pub fn esc(text: &str) -> String {
 
 /// Standard base64 with padding (RFC 4648).
 pub fn base64(bytes: &[u8]) -> String {
-    const ALPHABET: &[u8; 64] =
-        b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
     for chunk in bytes.chunks(3) {
         let b = [
@@ -1005,9 +1008,15 @@ mod tests {
         assert_eq!(num(2.5e-4), "2.5e-4");
         assert_eq!(num(1e-3), "1e-3");
         assert_eq!(num(-1.2345e6), "-1.234e6");
-        assert_eq!(ticks(0.87), vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]);
+        assert_eq!(
+            ticks(0.87),
+            vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
+        );
         assert_eq!(ticks(0.0), vec![0.0, 1.0]);
-        assert_eq!(esc("<a href=\"x\">&'"), "&lt;a href=&quot;x&quot;&gt;&amp;&#39;");
+        assert_eq!(
+            esc("<a href=\"x\">&'"),
+            "&lt;a href=&quot;x&quot;&gt;&amp;&#39;"
+        );
     }
 
     /// A synthetic job: a noisy plane denoised to a flat one.
@@ -1043,7 +1052,11 @@ mod tests {
     #[test]
     fn renders_are_non_blank_and_the_page_is_self_contained() {
         let v = job_visual(&points()).unwrap();
-        assert!(v.coverage[0] > 0.3 && v.coverage[1] > 0.3, "{:?}", v.coverage);
+        assert!(
+            v.coverage[0] > 0.3 && v.coverage[1] > 0.3,
+            "{:?}",
+            v.coverage
+        );
         assert_eq!(v.channels, vec![[0, 800], [800, 0], [800, 0]]);
         assert_eq!(v.held, vec![[800, 0, 0]]);
         assert!(v.displacement_largest > 0.0 && v.displacement_largest <= 0.001 + 1e-12);

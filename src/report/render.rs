@@ -221,11 +221,7 @@ pub fn shading_normals(points: &[[f64; 3]]) -> (Vec<[f64; 3]>, f64) {
             (n, nn)
         })
         .collect();
-    let mut nn: Vec<f64> = per_point
-        .iter()
-        .map(|p| p.1)
-        .filter(|d| *d > 0.0)
-        .collect();
+    let mut nn: Vec<f64> = per_point.iter().map(|p| p.1).filter(|d| *d > 0.0).collect();
     let spacing = if nn.is_empty() {
         0.0
     } else {
@@ -246,6 +242,9 @@ pub fn splat_radius(camera: &Camera, spacing: f64) -> usize {
     }
 }
 
+/// Points and their normals (one per point), as [`render`] draws them.
+pub type Splats<'a> = (&'a [[f64; 3]], &'a [[f64; 3]]);
+
 /// How each point is coloured.
 #[derive(Debug, Clone, Copy)]
 pub enum Colouring<'a> {
@@ -264,7 +263,7 @@ pub enum Colouring<'a> {
 /// Later points win ties in depth; the result does not depend on the thread count.
 pub fn render(
     camera: &Camera,
-    clouds: &[(&[[f64; 3]], &[[f64; 3]])],
+    clouds: &[Splats<'_>],
     radius: usize,
     colouring: Colouring<'_>,
 ) -> Image {
@@ -386,7 +385,10 @@ mod tests {
         // into 200 × 150: about 177 × 89 pixels.
         let expected = 177.0 * 89.0 / (200.0 * 150.0);
         let c = image.coverage(BACKGROUND);
-        assert!((c - expected).abs() < 0.03, "coverage {c}, expected {expected}");
+        assert!(
+            (c - expected).abs() < 0.03,
+            "coverage {c}, expected {expected}"
+        );
         // Uniformly lit: every covered pixel has the same colour, not the background.
         let centre = image.pixel(100, 75);
         assert_ne!(centre, BACKGROUND);

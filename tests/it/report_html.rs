@@ -109,7 +109,11 @@ fn html_report_shows_both_renders_and_changes_no_output() {
         assert!(!page.contains(bad), "the page has {bad}");
     }
     // Convergence, σ, inter-scan, channels, held, phase times, and the colour bar.
-    assert!(page.matches("<svg").count() >= 7, "{}", page.matches("<svg").count());
+    assert!(
+        page.matches("<svg").count() >= 7,
+        "{}",
+        page.matches("<svg").count()
+    );
     assert_eq!(page.matches("<svg").count(), page.matches("</svg>").count());
     assert!(page.contains("Convergence") && page.contains("Channels per point"));
     let imgs = images(&page);
@@ -117,7 +121,10 @@ fn html_report_shows_both_renders_and_changes_no_output() {
     assert_eq!(ids, ["before", "after", "displacement"]);
     for (id, png) in &imgs {
         let (w, h, covered, colours) = png_stats(png);
-        eprintln!("{id}: {w} × {h}, {:.1} % covered, {colours} colours", 100.0 * covered);
+        eprintln!(
+            "{id}: {w} × {h}, {:.1} % covered, {colours} colours",
+            100.0 * covered
+        );
         assert_eq!((w, h), (800, 600));
         assert!(covered > 0.05 && covered < 0.95, "{id}: {covered}");
         assert!(colours > 20, "{id}: {colours} colours");
