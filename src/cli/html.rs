@@ -2,6 +2,7 @@
 //! encoded images are kept), and writes the page when the run ends.
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
@@ -50,7 +51,11 @@ impl Visuals {
     /// Renders job `i`'s points and drops them from its report.
     pub(crate) fn take(&mut self, i: usize, report: &mut JobReport) {
         if let (Some(points), Some(slot)) = (report.points.take(), self.jobs.get_mut(i)) {
-            *slot = html::job_visual(&points);
+            let clock = Instant::now();
+            *slot = html::job_visual(&points).map(|mut v| {
+                v.render_s = clock.elapsed().as_secs_f64();
+                v
+            });
         }
     }
 

@@ -352,10 +352,10 @@ fn run_jobs(
         let clock = Instant::now();
         let mut result = job::run_job_with(spec, &options, &observer);
         observer.finish();
+        let seconds = clock.elapsed().as_secs_f64();
         if let Ok(r) = &mut result {
             visuals.take(i, r);
         }
-        let seconds = clock.elapsed().as_secs_f64();
         report.jobs[i] = match result {
             Ok(r) => JobEntry {
                 status: JobStatus::Succeeded,

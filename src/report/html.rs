@@ -44,6 +44,8 @@ pub struct JobVisual {
     pub channels: Vec<[u64; 2]>,
     /// Per target scan: points held for no coverage, no normal, a non-finite update.
     pub held: Vec<[u64; 3]>,
+    /// Seconds the renders took (set by the caller; not part of the job's time).
+    pub render_s: f64,
 }
 
 /// Renders a job's points: the camera is fitted to the input cloud and used for every
@@ -132,6 +134,7 @@ pub fn job_visual(points: &JobPoints) -> Option<JobVisual> {
         view: camera_words(&camera, &before_image),
         channels,
         held,
+        render_s: 0.0,
     })
 }
 
@@ -551,6 +554,7 @@ fn plots(s: &mut String, r: &JobReport, visual: Option<&JobVisual>) {
     ]
     .into_iter()
     .map(|(n, v)| (n.to_string(), v))
+    .chain(visual.map(|v| ("report renders".to_string(), v.render_s)))
     .collect();
     s.push_str(&hbar_chart("Phase times", "seconds", &phases));
     s.push_str("</div>\n");
