@@ -903,13 +903,14 @@ fn shorten(text: &str, n: usize) -> String {
     }
 }
 
-/// A number for people: four significant digits, exponent form when very small or large.
+/// A number for people: four significant digits (whole numbers below 10⁷ in full),
+/// exponent form when very small or large.
 fn num(v: f64) -> String {
     if v == 0.0 {
         "0".into()
     } else if !v.is_finite() {
         "—".into()
-    } else if (1e-2..1e5).contains(&v.abs()) {
+    } else if (1e-2..1e7).contains(&v.abs()) {
         let digits = (3 - v.abs().log10().floor() as i32).clamp(0, 6) as usize;
         let t = format!("{v:.digits$}");
         if t.contains('.') {
@@ -1009,9 +1010,10 @@ mod tests {
         assert_eq!(num(0.0), "0");
         assert_eq!(num(1.23456), "1.235");
         assert_eq!(num(1500.0), "1500");
+        assert_eq!(num(150000.0), "150000");
         assert_eq!(num(2.5e-4), "2.5e-4");
         assert_eq!(num(1e-3), "1e-3");
-        assert_eq!(num(-1.2345e6), "-1.234e6");
+        assert_eq!(num(-1.2345e7), "-1.234e7");
         assert_eq!(
             ticks(0.87),
             vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
