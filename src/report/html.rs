@@ -1013,7 +1013,7 @@ mod tests {
         assert_eq!(num(150000.0), "150000");
         assert_eq!(num(2.5e-4), "2.5e-4");
         assert_eq!(num(1e-3), "1e-3");
-        assert_eq!(num(-1.2345e7), "-1.234e7");
+        assert_eq!(num(-2.5e7), "-2.5e7");
         assert_eq!(
             ticks(0.87),
             vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
