@@ -218,15 +218,30 @@ pub struct NormalParams {
     /// Degrees: a neighbour whose normal (the last iteration's) is more than this from the
     /// point's lies on another face of a crease and is left out of every channel's fit and
     /// resampling (a bilateral weight on normals, 0 or 1). In (0, 90]; 90 leaves none out.
-    /// Default 45 (`docs/algorithm.md`, "Near sharp edges").
+    /// Default 40 (`docs/algorithm.md`, "Near sharp edges").
     pub crease_angle: f64,
     /// With the crease test on: where the neighbours it leaves out form a second face, a
     /// moved point that lands nearer the other face or past the edge line goes to the
     /// nearest point of the two faces' planes (`flow::crease`). Default `auto`.
     pub crease_snap: CreaseSnap,
+    /// Rounds of the bilateral filter that sharpens the normals the crease test compares
+    /// (`flow::face_normals`): a rounded corner's normals go back to their faces. 0 to
+    /// 100; 0 compares the robust normals as they are. Default 20.
+    pub crease_filter_rounds: usize,
+    /// Degrees: the filter's scale; a neighbour's normal this far from the point's weighs
+    /// e⁻¹ (CGAL's `sharpness_angle`). In (0, 90). Default 20.
+    pub crease_filter_angle: f64,
 }
 
 impl NormalParams {
+    /// The crease test's normal filter.
+    pub fn face_filter(&self) -> crate::flow::face_normals::FaceFilter {
+        crate::flow::face_normals::FaceFilter {
+            rounds: self.crease_filter_rounds,
+            angle: self.crease_filter_angle,
+        }
+    }
+
     /// The robust estimator's parameters.
     pub fn robust(&self) -> crate::normals::RobustParams {
         crate::normals::RobustParams {
@@ -360,8 +375,10 @@ impl Default for Params {
                 subset_size: 3,
                 threshold: 2.5,
                 inliers_only: true,
-                crease_angle: 45.0,
+                crease_angle: 40.0,
                 crease_snap: CreaseSnap::Auto,
+                crease_filter_rounds: 20,
+                crease_filter_angle: 20.0,
             },
             non_finite: NonFinitePolicy::Fail,
             fusion: FusionParams {
@@ -463,6 +480,18 @@ impl Params {
             bad(
                 "normals.crease_angle",
                 format!("degrees in (0, 90], got {}", nm.crease_angle),
+            );
+        }
+        if nm.crease_filter_rounds > 100 {
+            bad(
+                "normals.crease_filter_rounds",
+                format!("0 to 100, got {}", nm.crease_filter_rounds),
+            );
+        }
+        if !(nm.crease_filter_angle > 0.0 && nm.crease_filter_angle < 90.0) {
+            bad(
+                "normals.crease_filter_angle",
+                format!("degrees in (0, 90), got {}", nm.crease_filter_angle),
             );
         }
         if let DisagreementScale::Given(d) = self.fusion.scale {

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use crate::beltrami::{Block, Channel, Metric};
 use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, ScanGeometry};
-use crate::flow::{fusion, sheet};
+use crate::flow::{face_normals, fusion, sheet};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::scan_mesh::{self, Projection, ScanMesh};
@@ -1229,14 +1229,19 @@ impl Flow {
         // point that is not a target: it never fails the test).
         let mut all_normals: Vec<Vector3<f64>> = vec![Vector3::repeat(f64::NAN); positions.len()];
         let iterations = self.params.flow.iterations;
-        let total = (iterations.max(1) * target_points.len()) as u64;
+        // With the crease test on, a pass of normals only on the input comes first, so that
+        // the first iteration too leaves the other face's neighbours out (it rounds the
+        // corners otherwise, and later iterations keep them round).
+        let face_pass = usize::from(self.crease_cos.is_some() && iterations > 0);
+        let passes = iterations.max(1) + face_pass;
+        let total = (passes * target_points.len()) as u64;
         let done = AtomicU64::new(0);
         let mut stats = Vec::with_capacity(iterations);
         let mut results: Vec<PointResult> = Vec::with_capacity(target_points.len());
         let mut stopped_early = false;
-        let passes = iterations.max(1);
-        for it in 0..passes {
-            let normal_only = iterations == 0;
+        for pass in 0..passes {
+            let faces_pass = face_pass == 1 && pass == 0;
+            let normal_only = iterations == 0 || faces_pass;
             let cur = &positions;
             let prev = &normals;
             let prev_all = &all_normals;
@@ -1265,7 +1270,7 @@ impl Flow {
                                     own as usize,
                                     &prev[t],
                                     &origin[t],
-                                    it,
+                                    pass,
                                     normal_only,
                                     prev_all,
                                     scratch,
@@ -1296,7 +1301,7 @@ impl Flow {
                 };
             }
             let mut s = IterationStats {
-                iteration: it + 1,
+                iteration: pass + 1 - face_pass,
                 ..Default::default()
             };
             let mut sum_delta = 0.0;
@@ -1327,6 +1332,17 @@ impl Flow {
             }
             s.mean_abs_delta = sum_delta / s.moved.max(1) as f64;
             s.mean_channels = sum_channels as f64 / results.len().max(1) as f64;
+            if self.crease_cos.is_some() && pass + 1 < passes {
+                face_normals::sharpen(
+                    &mut all_normals,
+                    target_points,
+                    lists,
+                    self.params.normals.face_filter(),
+                );
+            }
+            if faces_pass {
+                continue;
+            }
             if normal_only {
                 break;
             }
@@ -1334,7 +1350,7 @@ impl Flow {
             let max_delta = s.max_abs_delta;
             stats.push(s);
             let tol = self.params.flow.tol;
-            if tol > 0.0 && max_delta < tol * self.sigma && it + 1 < iterations {
+            if tol > 0.0 && max_delta < tol * self.sigma && pass + 1 < passes {
                 stopped_early = true;
                 break;
             }

@@ -2,6 +2,7 @@
 //! fused at a point, and how the scans are refined against each other before the flow.
 
 pub mod crease;
+pub mod face_normals;
 pub mod fusion;
 pub mod registration;
 pub mod sheet;

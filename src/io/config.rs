@@ -510,6 +510,8 @@ const NORMAL_KEYS: &[&str] = &[
     "inliers_only",
     "crease_angle",
     "crease_snap",
+    "crease_filter_rounds",
+    "crease_filter_angle",
 ];
 
 const TOP_KEYS: &[&str] = &["version", "params", "jobs"];
@@ -1179,6 +1181,24 @@ impl Checker {
                     "normals.crease_snap",
                     read_crease_snap,
                     |p, v| p.normals.crease_snap = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "crease_filter_rounds",
+                    "normals.crease_filter_rounds",
+                    Checker::read_usize,
+                    |p, v| p.normals.crease_filter_rounds = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "crease_filter_angle",
+                    "normals.crease_filter_angle",
+                    Checker::read_f64,
+                    |p, v| p.normals.crease_filter_angle = v,
                 );
             }
         }
@@ -2459,6 +2479,35 @@ jobs:
         let off = text.replace("crease_snap: true", "crease_snap: off");
         let c = parse_config(&off, &configs_dir().join("test.yaml")).unwrap();
         assert_eq!(c.jobs[0].params.normals.crease_snap, CreaseSnap::Off);
+    }
+
+    /// The crease test's normal filter: rounds 0–100, an angle in (0, 90) degrees.
+    #[test]
+    fn crease_filter_is_read_and_checked() {
+        let text = "\
+version: 1
+params:
+  normals: { crease_filter_rounds: 101, crease_filter_angle: 90 }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(&p, 3, "params.normals.crease_filter_rounds", "0 to 100"),
+            "{p:#?}"
+        );
+        assert!(
+            has(&p, 3, "params.normals.crease_filter_angle", "(0, 90)"),
+            "{p:#?}"
+        );
+        let good = text
+            .replace("rounds: 101", "rounds: 0")
+            .replace("angle: 90", "angle: 12.5");
+        let c = parse_config(&good, &configs_dir().join("test.yaml")).unwrap();
+        let n = &c.jobs[0].params.normals;
+        assert_eq!((n.crease_filter_rounds, n.crease_filter_angle), (0, 12.5));
     }
 
     #[test]
