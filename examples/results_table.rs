@@ -94,7 +94,7 @@ against the ground truth, print a markdown table.
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
                     neighbors.{k_min,k_max,radius_sigmas,thin_parts}, grid.{size,window,interpolation,triangulation},
-                    normals.{method,inliers_only,crease_angle,crease_snap,subsets,threshold,seed},
+                    normals.{method,inliers_only,crease_angle,crease_snap,crease_filter_rounds,crease_filter_smooth,crease_filter_angle,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
                     the first noise level, 1 %; the full product took 46 min here)
@@ -673,6 +673,9 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
                     _ => bail!("--set {k}: '{v}' is not on, off or auto"),
                 }
             }
+            "normals.crease_filter_rounds" => p.normals.crease_filter_rounds = parse_num(k, v)?,
+            "normals.crease_filter_smooth" => p.normals.crease_filter_smooth = parse_num(k, v)?,
+            "normals.crease_filter_angle" => p.normals.crease_filter_angle = parse_num(k, v)?,
             "normals.subsets" => p.normals.subsets = parse_num(k, v)?,
             "normals.threshold" => p.normals.threshold = parse_num(k, v)?,
             "normals.seed" => p.normals.seed = parse_num(k, v)?,

@@ -224,10 +224,15 @@ pub struct NormalParams {
     /// moved point that lands nearer the other face or past the edge line goes to the
     /// nearest point of the two faces' planes (`flow::crease`). Default `auto`.
     pub crease_snap: CreaseSnap,
-    /// Rounds of the bilateral filter that sharpens the normals the crease test compares
+    /// Steps of each point's mode seeking over its neighbours' robust normals, the first
+    /// stage of the filter that sharpens the normals the crease test compares
     /// (`flow::face_normals`): a rounded corner's normals go back to their faces. 0 to
-    /// 100; 0 compares the robust normals as they are. Default 20.
+    /// 100; 0 skips it. Default 20.
     pub crease_filter_rounds: usize,
+    /// Rounds of the same filter over the whole cloud after the mode seeking. 0 to 100;
+    /// 0 skips them (with `crease_filter_rounds: 0`, the crease test compares the robust
+    /// normals as they are). Default 5: more round off curved surfaces.
+    pub crease_filter_smooth: usize,
     /// Degrees: the filter's scale; a neighbour's normal this far from the point's weighs
     /// e⁻¹ (CGAL's `sharpness_angle`). In (0, 90). Default 20.
     pub crease_filter_angle: f64,
@@ -238,6 +243,7 @@ impl NormalParams {
     pub fn face_filter(&self) -> crate::flow::face_normals::FaceFilter {
         crate::flow::face_normals::FaceFilter {
             rounds: self.crease_filter_rounds,
+            smooth: self.crease_filter_smooth,
             angle: self.crease_filter_angle,
         }
     }
@@ -378,6 +384,7 @@ impl Default for Params {
                 crease_angle: 40.0,
                 crease_snap: CreaseSnap::Auto,
                 crease_filter_rounds: 20,
+                crease_filter_smooth: 5,
                 crease_filter_angle: 20.0,
             },
             non_finite: NonFinitePolicy::Fail,
@@ -486,6 +493,12 @@ impl Params {
             bad(
                 "normals.crease_filter_rounds",
                 format!("0 to 100, got {}", nm.crease_filter_rounds),
+            );
+        }
+        if nm.crease_filter_smooth > 100 {
+            bad(
+                "normals.crease_filter_smooth",
+                format!("0 to 100, got {}", nm.crease_filter_smooth),
             );
         }
         if !(nm.crease_filter_angle > 0.0 && nm.crease_filter_angle < 90.0) {

@@ -3,21 +3,24 @@
 //!
 //! Near a crease the robust normals of a rounded corner are rounded too: a point a σ from
 //! a 90° edge gets a normal halfway between the faces, within 45° of both, so the crease
-//! test leaves no neighbour out and the corner stays rounded. Averaging each normal with
-//! its neighbours', weighted by how alike they are (the normal weight of CGAL's bilateral
-//! smoothing, Huang et al. 2013, iterated), pulls the normals on either side of the crease
-//! to their own face's and leaves smooth surfaces smooth: neighbours within the angle
-//! count, the other face's do not.
+//! test leaves no neighbour out and the corner stays rounded. Each point seeks the mode of
+//! its neighbours' normals, weighted by how alike they are to the current estimate (the
+//! normal weight of CGAL's bilateral smoothing, Huang et al. 2013), and a few rounds of the
+//! same weight over the whole cloud follow: the normals on either side of the crease go to
+//! their own face's and smooth surfaces stay smooth, since neighbours within the angle
+//! count and the other face's do not.
 
 use crate::neighborhood::NeighborLists;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-/// Filter parameters (`normals.crease_filter_rounds`, `normals.crease_filter_angle`).
+/// Filter parameters (`normals.crease_filter_rounds`, `_smooth`, `_angle`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaceFilter {
-    /// Rounds of the filter; 0 leaves the normals as they are.
+    /// Steps of each point's mode seeking over its neighbours' robust normals; 0 skips it.
     pub rounds: usize,
+    /// Rounds of the filter on the whole cloud after the mode seeking; 0 skips them.
+    pub smooth: usize,
     /// Degrees: the scale of the normal weight, `exp(−((1 − |nᵢ·nⱼ|) / (1 − cos a))²)`.
     pub angle: f64,
 }
@@ -30,44 +33,77 @@ fn weight(abs_cos: f64, one_minus_cos: f64) -> f64 {
 }
 
 /// Sharpens `normals` (indexed like the job's points; a non-finite normal is no target's
-/// and is skipped) in place: `filter.rounds` rounds in which every target `t` (the point
-/// `targets[t].0`) takes the unit mean of its neighbours' normals (`lists.union(t)`, itself
-/// among them), each oriented like its own and weighted by [`weight`]. Every round reads
-/// the previous round's normals only, so the result does not depend on the thread count.
-/// A point whose weights vanish keeps its normal.
+/// and is skipped) in place, in two stages.
+///
+/// 1. Mode seeking (`filter.rounds` steps): every target `t` (the point `targets[t].0`)
+///    starts at its own normal `m` and repeatedly replaces it by the unit weighted mean of
+///    its neighbours' *unfiltered* normals (`lists.union(t)`, itself among them), each
+///    oriented like `m` and weighted by [`weight`] of its angle to `m`. A blended normal
+///    near a crease climbs to the nearer face's cluster; the normals themselves never mix,
+///    so a curved surface keeps its curvature (a cloud-wide iteration staircases a torus:
+///    results-table torus 2 % ring5 0.140 → 0.186 with 20 such rounds).
+/// 2. Smoothing (`filter.smooth` rounds): the same weighted mean, each round over the
+///    previous round's normals of the whole cloud, weighted by the angle to the point's
+///    own; it evens out what the modes left noisy.
+///
+/// Every step reads the previous step's normals only, so the result does not depend on
+/// the thread count. A point whose weights vanish keeps its normal.
 pub fn sharpen(
     normals: &mut [Vector3<f64>],
     targets: &[(u32, u16)],
     lists: &NeighborLists,
     filter: FaceFilter,
 ) {
-    if filter.rounds == 0 {
-        return;
-    }
     let one_minus_cos = 1.0 - filter.angle.to_radians().cos();
     let mut next = vec![Vector3::zeros(); targets.len()];
-    for _ in 0..filter.rounds {
+    if filter.rounds > 0 {
         let old = &*normals;
         next.par_iter_mut().enumerate().for_each(|(t, out)| {
             let own = old[targets[t].0 as usize];
-            let mut sum = Vector3::zeros();
-            for &j in lists.union(t) {
-                let n = old[j as usize];
-                let c = own.dot(&n);
-                if c.is_finite() {
-                    sum += (weight(c.abs(), one_minus_cos) * c.signum()) * n;
+            let mut m = own;
+            for _ in 0..filter.rounds {
+                match weighted_mean(m, lists.union(t), old, one_minus_cos) {
+                    Some(mean) => m = mean,
+                    None => break,
                 }
             }
-            let len = sum.norm();
-            *out = if len > 0.0 && len.is_finite() {
-                sum / len
-            } else {
-                own
-            };
+            *out = m;
         });
-        for (&(g, _), n) in targets.iter().zip(&next) {
-            normals[g as usize] = *n;
+        write_back(normals, targets, &next);
+    }
+    for _ in 0..filter.smooth {
+        let old = &*normals;
+        next.par_iter_mut().enumerate().for_each(|(t, out)| {
+            let own = old[targets[t].0 as usize];
+            *out = weighted_mean(own, lists.union(t), old, one_minus_cos).unwrap_or(own);
+        });
+        write_back(normals, targets, &next);
+    }
+}
+
+/// The unit mean of `normals[j]` over `near`, each oriented like `m` and weighted by its
+/// angle to `m`; `None` where the weights vanish.
+fn weighted_mean(
+    m: Vector3<f64>,
+    near: &[u32],
+    normals: &[Vector3<f64>],
+    one_minus_cos: f64,
+) -> Option<Vector3<f64>> {
+    let mut sum = Vector3::zeros();
+    for &j in near {
+        let n = normals[j as usize];
+        let c = m.dot(&n);
+        if c.is_finite() {
+            sum += (weight(c.abs(), one_minus_cos) * c.signum()) * n;
         }
+    }
+    let len = sum.norm();
+    (len > 0.0 && len.is_finite()).then(|| sum / len)
+}
+
+fn write_back(normals: &mut [Vector3<f64>], targets: &[(u32, u16)], next: &[Vector3<f64>]) {
+    for (&(g, _), n) in targets.iter().zip(next) {
+        normals[g as usize] = *n;
     }
 }
 
@@ -144,6 +180,7 @@ mod tests {
         assert!(before > 35.0, "{before}");
         let filter = FaceFilter {
             rounds: 20,
+            smooth: 5,
             angle: 20.0,
         };
         sharpen(&mut normals, &targets, &lists, filter);
@@ -154,6 +191,46 @@ mod tests {
         for ((p, n), t) in points.iter().zip(&normals).zip(&truth) {
             if p[0].max(-p[2]) > 0.2 {
                 assert!(angle(n, t) < 10.0, "{p:?}: {}", angle(n, t));
+            }
+        }
+    }
+
+    /// Mode seeking alone leaves a curved surface's normals where they are: on a cylinder
+    /// of radius 1 sampled every 2°, with neighbours within 0.3 (±17°), each interior
+    /// normal stays within 0.5° of the truth.
+    #[test]
+    fn mode_seeking_keeps_a_cylinder_round() {
+        let mut points = Vec::new();
+        let mut normals = Vec::new();
+        for j in 0..4 {
+            for i in 0..90 {
+                let a = (2.0 * i as f64).to_radians();
+                points.push([a.cos(), a.sin(), 0.05 * j as f64]);
+                normals.push(Vector3::new(a.cos(), a.sin(), 0.0));
+            }
+        }
+        let targets: Vec<(u32, u16)> = (0..points.len() as u32).map(|g| (g, 0)).collect();
+        let mut lists = NeighborLists::new(1);
+        for p in &points {
+            let near: Vec<u32> = (0..points.len() as u32)
+                .filter(|&j| {
+                    let q = points[j as usize];
+                    (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>() <= 0.09
+                })
+                .collect();
+            lists.push_point([&near[..]]);
+        }
+        let truth = normals.clone();
+        let filter = FaceFilter {
+            rounds: 20,
+            smooth: 0,
+            angle: 20.0,
+        };
+        sharpen(&mut normals, &targets, &lists, filter);
+        for (k, (n, t)) in normals.iter().zip(&truth).enumerate() {
+            if (10..80).contains(&(k % 90)) {
+                let off = n.dot(t).min(1.0).acos().to_degrees();
+                assert!(off < 0.5, "point {k}: {off}°");
             }
         }
     }
@@ -180,6 +257,7 @@ mod tests {
         let before = normals.clone();
         let filter = FaceFilter {
             rounds: 5,
+            smooth: 5,
             angle: 20.0,
         };
         sharpen(&mut normals, &targets, &lists, filter);
@@ -191,13 +269,14 @@ mod tests {
     }
 
     #[test]
-    fn zero_rounds_change_nothing() {
+    fn zero_rounds_and_smoothing_change_nothing() {
         let (_, truth, targets, lists) = edge(0.25);
         let mut normals = truth.clone();
         normals[3] = Vector3::new(1.0, 1.0, 0.0).normalize();
         let before = normals.clone();
         let filter = FaceFilter {
             rounds: 0,
+            smooth: 0,
             angle: 20.0,
         };
         sharpen(&mut normals, &targets, &lists, filter);

@@ -511,6 +511,7 @@ const NORMAL_KEYS: &[&str] = &[
     "crease_angle",
     "crease_snap",
     "crease_filter_rounds",
+    "crease_filter_smooth",
     "crease_filter_angle",
 ];
 
@@ -1190,6 +1191,15 @@ impl Checker {
                     "normals.crease_filter_rounds",
                     Checker::read_usize,
                     |p, v| p.normals.crease_filter_rounds = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "crease_filter_smooth",
+                    "normals.crease_filter_smooth",
+                    Checker::read_usize,
+                    |p, v| p.normals.crease_filter_smooth = v,
                 );
                 self.param(
                     l,
@@ -2487,7 +2497,7 @@ jobs:
         let text = "\
 version: 1
 params:
-  normals: { crease_filter_rounds: 101, crease_filter_angle: 90 }
+  normals: { crease_filter_rounds: 101, crease_filter_smooth: 200, crease_filter_angle: 90 }
 jobs:
   - name: a
     scans: [{ path: a.ply }]
@@ -2499,15 +2509,21 @@ jobs:
             "{p:#?}"
         );
         assert!(
+            has(&p, 3, "params.normals.crease_filter_smooth", "0 to 100"),
+            "{p:#?}"
+        );
+        assert!(
             has(&p, 3, "params.normals.crease_filter_angle", "(0, 90)"),
             "{p:#?}"
         );
         let good = text
             .replace("rounds: 101", "rounds: 0")
+            .replace("smooth: 200", "smooth: 3")
             .replace("angle: 90", "angle: 12.5");
         let c = parse_config(&good, &configs_dir().join("test.yaml")).unwrap();
         let n = &c.jobs[0].params.normals;
-        assert_eq!((n.crease_filter_rounds, n.crease_filter_angle), (0, 12.5));
+        assert_eq!((n.crease_filter_rounds, n.crease_filter_smooth), (0, 3));
+        assert_eq!(n.crease_filter_angle, 12.5);
     }
 
     #[test]
