@@ -2,7 +2,9 @@
 //! poses written back as a config.
 pub mod atomic;
 pub mod conf;
+pub mod e57;
 pub mod config;
+pub mod las;
 pub mod ply;
 pub mod poses;
 
