@@ -16,7 +16,8 @@ use serde::Serialize;
 use crate::flow::registration::{RegistrationReport, RigidMotion};
 use crate::interscan::{inter_scan_residual, InterScan};
 use crate::io::atomic::{self, Staged};
-use crate::io::config::JobSpec;
+use crate::io::config::{JobSpec, ScanSource};
+use crate::io::{e57, las, ScanData};
 use crate::io::ply::{
     self, Column, ColumnData, Encoding, PlyCloud, PlyError, ReadOptions, ScalarType,
 };
@@ -32,6 +33,12 @@ pub enum JobError {
     /// A scan file could not be read or parsed.
     #[error(transparent)]
     Read(Box<PlyError>),
+    /// An E57 file could not be read or written.
+    #[error(transparent)]
+    E57(Box<e57::E57Error>),
+    /// A LAS/LAZ file could not be read or written.
+    #[error(transparent)]
+    Las(Box<las::LasError>),
     /// A scan has no vertices.
     #[error("{path}: scan '{scan}' has no points")]
     EmptyScan {
@@ -154,6 +161,8 @@ pub struct LoadedScan {
     pub vertices_in_file: usize,
     /// Non-finite points dropped.
     pub dropped_non_finite: usize,
+    /// What an E57 or LAS/LAZ scan keeps to be written back in its format.
+    pub data: ScanData,
 }
 
 /// What a job did, for the run report.
@@ -290,8 +299,36 @@ pub struct ScanReport {
 pub fn load_scans(spec: &JobSpec, notes: &mut Vec<String>) -> Result<Vec<LoadedScan>, JobError> {
     let opts = ReadOptions { want_faces: false };
     let mut out = Vec::with_capacity(spec.scans.len());
+    // Each LAS/LAZ file is read once, whatever the number of its strips in the job.
+    let mut las_files: Vec<std::sync::Arc<las::LasFile>> = Vec::new();
     for s in &spec.scans {
-        let cloud = ply::read_ply(&s.path, &opts).map_err(|e| JobError::Read(Box::new(e)))?;
+        let (cloud, data) = match s.source {
+            ScanSource::Ply => (
+                ply::read_ply(&s.path, &opts).map_err(|e| JobError::Read(Box::new(e)))?,
+                ScanData::Ply,
+            ),
+            ScanSource::E57 { index } => {
+                let (read, _) =
+                    e57::read_scan(&s.path, index).map_err(|e| JobError::E57(Box::new(e)))?;
+                notes.extend(read.notes);
+                (read.cloud, ScanData::E57(Box::new(read.scan)))
+            }
+            ScanSource::Las { point_source_id } => {
+                let file = match las_files.iter().find(|f| f.path == s.path) {
+                    Some(f) => std::sync::Arc::clone(f),
+                    None => {
+                        let f = std::sync::Arc::new(
+                            las::read_file(&s.path).map_err(|e| JobError::Las(Box::new(e)))?,
+                        );
+                        las_files.push(std::sync::Arc::clone(&f));
+                        f
+                    }
+                };
+                let (cloud, scan) = las::scan_cloud(&file, point_source_id)
+                    .map_err(|e| JobError::Las(Box::new(e)))?;
+                (cloud, ScanData::Las(Box::new(scan)))
+            }
+        };
         for note in &cloud.ignored {
             notes.push(format!("{}: {note}", s.path.display()));
         }
@@ -308,6 +345,8 @@ pub fn load_scans(spec: &JobSpec, notes: &mut Vec<String>) -> Result<Vec<LoadedS
         let cloud = if bad.is_empty() {
             cloud
         } else {
+            // E57 and LAS readers leave non-finite points out of the cloud themselves.
+            debug_assert!(matches!(data, ScanData::Ply));
             match spec.params.non_finite {
                 NonFinitePolicy::Fail => {
                     return Err(JobError::NonFinite {
@@ -358,6 +397,7 @@ pub fn load_scans(spec: &JobSpec, notes: &mut Vec<String>) -> Result<Vec<LoadedS
             vertices_in_file: total,
             cloud,
             world,
+            data,
         });
     }
     Ok(out)
@@ -394,6 +434,8 @@ pub fn output_paths(spec: &JobSpec) -> Vec<PathBuf> {
     if let Some(p) = &spec.output.poses {
         v.push(p.clone());
     }
+    v.extend(spec.output.e57.iter().cloned());
+    v.extend(spec.output.las.iter().cloned());
     v
 }
 
@@ -877,6 +919,9 @@ pub fn run_job_with(
         let cloud = merged_cloud(&scans, &spec.targets, &outcome, &mut notes);
         staged.push(stage_output(path, &cloud, encoding)?);
     }
+    if spec.output.e57.is_some() || spec.output.las.is_some() {
+        staged.extend(stage_formats(spec, &scans, &outcome, &mut notes)?);
+    }
     let mut poses_output = None;
     if let Some(path) = &spec.output.poses {
         let (config, written) = poses_config(spec, &scans, &outcome.report, origin, path);
@@ -1163,6 +1208,123 @@ fn refusal(r: &RegistrationReport) -> String {
     }
 }
 
+/// The output positions of every scan of the job in its own (sensor) frame: a target's
+/// denoised positions (the input position plus the displacement turned back, so an unmoved
+/// point comes back bit for bit), a non-target's as read.
+fn sensor_frame_positions(
+    scans: &[LoadedScan],
+    targets: &[usize],
+    outcome: &pipeline::Outcome,
+) -> Vec<Vec<[f64; 3]>> {
+    scans
+        .iter()
+        .enumerate()
+        .map(|(i, s)| match targets.iter().position(|&t| t == i) {
+            Some(k) => {
+                let rt = s.pose.rotation.transpose();
+                outcome.positions[k]
+                    .iter()
+                    .zip(&s.world)
+                    .zip(&s.cloud.positions)
+                    .map(|((q, w), p)| {
+                        let d = rt * (Vector3::from(*q) - Vector3::from(*w));
+                        [p[0] + d.x, p[1] + d.y, p[2] + d.z]
+                    })
+                    .collect()
+            }
+            None => s.cloud.positions.clone(),
+        })
+        .collect()
+}
+
+/// Stages the E57 and LAS/LAZ outputs (`output.e57`, `output.las`): every scan of the job,
+/// targets denoised, in the format's structure (see [`e57::stage_e57`], [`las::stage_las`]).
+fn stage_formats(
+    spec: &JobSpec,
+    scans: &[LoadedScan],
+    outcome: &pipeline::Outcome,
+    notes: &mut Vec<String>,
+) -> Result<Vec<Staged>, JobError> {
+    let positions = sensor_frame_positions(scans, &spec.targets, outcome);
+    let mut staged = Vec::new();
+    for path in spec.output.e57.iter().chain(&spec.output.las) {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|source| JobError::OutputDir {
+                path: dir.to_path_buf(),
+                source,
+            })?;
+        }
+    }
+    if let Some(path) = &spec.output.e57 {
+        // A PLY scan's E57 record set is its columns: give targets their normals.
+        let with_normals: Vec<Option<PlyCloud>> = scans
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let k = spec.targets.iter().position(|&t| t == i)?;
+                matches!(s.data, ScanData::Ply).then(|| {
+                    let rt = s.pose.rotation.transpose();
+                    let normals: Vec<[f64; 3]> = outcome.normals[k]
+                        .iter()
+                        .map(|n| {
+                            let q = rt * Vector3::from(*n);
+                            [q.x, q.y, q.z]
+                        })
+                        .collect();
+                    with_results(
+                        &s.cloud,
+                        s.cloud.position_type,
+                        positions[i].clone(),
+                        &normals,
+                        &outcome.unstable[k],
+                        None,
+                    )
+                })
+            })
+            .collect();
+        let out: Vec<e57::OutScan<'_>> = scans
+            .iter()
+            .enumerate()
+            .map(|(i, s)| e57::OutScan {
+                name: &s.name,
+                pose: &s.pose,
+                positions: &positions[i],
+                cloud: with_normals[i].as_ref().unwrap_or(&s.cloud),
+                source: match &s.data {
+                    ScanData::E57(d) => Some(d),
+                    _ => None,
+                },
+            })
+            .collect();
+        let (file, n) = e57::stage_e57(path, &out).map_err(|e| JobError::E57(Box::new(e)))?;
+        notes.extend(n);
+        staged.push(file);
+    }
+    if let Some(path) = &spec.output.las {
+        let mut out = Vec::with_capacity(scans.len());
+        for (i, s) in scans.iter().enumerate() {
+            let ScanData::Las(source) = &s.data else {
+                return Err(JobError::Las(Box::new(las::LasError::Write {
+                    path: path.clone(),
+                    message: format!(
+                        "scan '{}' ({}) is not from a LAS/LAZ file; a LAS output holds LAS records only (write it with `merged` or `e57` instead)",
+                        s.name,
+                        s.path.display()
+                    ),
+                })));
+            };
+            out.push(las::LasOut {
+                name: &s.name,
+                positions: &positions[i],
+                cloud: &s.cloud,
+                source,
+            });
+        }
+        staged.push(las::stage_las(path, &out).map_err(|e| JobError::Las(Box::new(e)))?);
+    }
+    Ok(staged)
+}
+
 /// Creates the output's folder and writes the cloud to a fsynced temporary beside it.
 fn stage_output(path: &Path, cloud: &PlyCloud, encoding: Encoding) -> Result<Staged, JobError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -1413,6 +1575,8 @@ mod tests {
                 per_scan_dir: None,
                 ascii: false,
                 poses: None,
+                e57: None,
+                las: None,
             },
             params: crate::params::Params::default(),
             notes: Vec::new(),

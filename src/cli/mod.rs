@@ -533,6 +533,7 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
             pose: Pose::identity(),
             weight: None,
             noise_sigma: None,
+            source: Default::default(),
         });
     }
     let spec = JobSpec {
@@ -544,6 +545,8 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
             per_scan_dir: None,
             ascii: a.common.ascii,
             poses: None,
+            e57: None,
+            las: None,
         },
         params,
         notes: Vec::new(),

@@ -79,6 +79,28 @@ pub struct ScanSpec {
     pub weight: Option<f64>,
     /// This scan's noise level σ_c, world units (> 0), if given.
     pub noise_sigma: Option<f64>,
+    /// Which part of `path` the scan is (a PLY file, one Data3D of an E57 file, a strip of
+    /// a LAS/LAZ file).
+    pub source: ScanSource,
+}
+
+/// Where in its file a scan's points are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ScanSource {
+    /// The whole PLY file.
+    #[default]
+    Ply,
+    /// Data3D `index` of an E57 file (the job's `e57:`).
+    E57 {
+        /// 0-based Data3D index.
+        index: usize,
+    },
+    /// Points of a LAS/LAZ file: those with one `point_source_id` (the job's `las:`), or
+    /// all of them (a `scans:` entry naming a `.las`/`.laz` file).
+    Las {
+        /// The strip, or `None` for the whole file.
+        point_source_id: Option<u16>,
+    },
 }
 
 /// Where a job writes its results.
@@ -93,6 +115,12 @@ pub struct OutputSpec {
     /// A config (YAML) with the job's scans and their poses after the registration's
     /// rigid correction (`output.poses`, [`crate::io::poses`]).
     pub poses: Option<PathBuf>,
+    /// One E57 file with every scan of the job (targets denoised), each a Data3D with its
+    /// pose (`output.e57`, [`crate::io::e57`]).
+    pub e57: Option<PathBuf>,
+    /// One LAS/LAZ file with every scan of the job (targets denoised), records as read
+    /// (`output.las`, [`crate::io::las`]).
+    pub las: Option<PathBuf>,
 }
 
 impl OutputSpec {
@@ -516,6 +544,8 @@ const TOP_KEYS: &[&str] = &["version", "params", "jobs"];
 const JOB_KEYS: &[&str] = &[
     "name",
     "stanford_conf",
+    "e57",
+    "las",
     "scans",
     "denoise",
     "params",
@@ -530,7 +560,7 @@ const SCAN_KEYS: &[&str] = &[
     "weight",
     "noise_sigma",
 ];
-const OUTPUT_KEYS: &[&str] = &["merged", "per_scan_dir", "ascii", "poses"];
+const OUTPUT_KEYS: &[&str] = &["merged", "per_scan_dir", "ascii", "poses", "e57", "las"];
 
 // ---------------------------------------------------------------------------
 // Jobs in the making.
@@ -542,6 +572,7 @@ struct ScanDraft {
     pose: Option<Pose>,
     weight: Option<f64>,
     noise_sigma: Option<f64>,
+    source: ScanSource,
     /// Where to point for problems about this scan's name.
     name_loc: Loc,
     /// Field path for problems about this scan's name.
@@ -1369,7 +1400,45 @@ impl Checker {
                 None => scans_known = false,
             }
         }
-        if let Some(n) = fields.get("scans") {
+        let container = ["e57", "las"]
+            .into_iter()
+            .find_map(|k| fields.get(k).map(|n| (k, n)));
+        if let Some((key, n)) = container {
+            if let Some(other) = ["stanford_conf", "e57", "las"]
+                .into_iter()
+                .find(|&k| k != key && fields.get(k).is_some())
+            {
+                self.push(
+                    Loc::of(n),
+                    join(&path, key),
+                    format!("give one of `{key}` and `{other}`: a job's scans come from one E57 file, one LAS/LAZ file or a Stanford .conf (with `scans:` entries for PLY files)"),
+                );
+                scans_known = false;
+            } else {
+                let field = join(&path, key);
+                match self.read_path(n, &field) {
+                    Some(file) => {
+                        inputs.push((
+                            file.clone(),
+                            format!("the {key} file ({})", normalize(&file).display()),
+                        ));
+                        let wanted = match fields.get("scans") {
+                            Some(s) => self.read_selection(s, &join(&path, "scans")),
+                            None => Some(Vec::new()),
+                        };
+                        match wanted {
+                            Some(wanted) => {
+                                if !self.read_container(key, &file, n, &field, &wanted, &mut drafts) {
+                                    scans_known = false;
+                                }
+                            }
+                            None => scans_known = false,
+                        }
+                    }
+                    None => scans_known = false,
+                }
+            }
+        } else if let Some(n) = fields.get("scans") {
             let field = join(&path, "scans");
             match &n.value {
                 Value::Seq(items) => {
@@ -1387,7 +1456,7 @@ impl Checker {
             let what = if conf_node.is_some() {
                 "the stanford_conf file lists no `bmesh` scans and there is no `scans:` list"
             } else {
-                "a job needs at least one scan: give `stanford_conf`, a non-empty `scans:` list, or both"
+                "a job needs at least one scan: give `stanford_conf`, a non-empty `scans:` list, or both, or `e57:` or `las:`"
             };
             let loc = conf_node.map(Loc::of).unwrap_or(job_loc);
             let field = if conf_node.is_some() {
@@ -1481,6 +1550,7 @@ impl Checker {
                     pose: d.pose?,
                     weight: d.weight,
                     noise_sigma: d.noise_sigma,
+                    source: d.source,
                 })
             })
             .collect::<Option<Vec<_>>>()?;
@@ -1574,12 +1644,79 @@ impl Checker {
                 pose: Some(e.pose),
                 weight: None,
                 noise_sigma: None,
+                source: ScanSource::Ply,
                 name_loc: Loc::of(node),
                 name_field: field.to_string(),
                 label,
             });
         }
         true
+    }
+
+    /// `scans:` of a job with `e57:` or `las:`: names or 0-based indices.
+    fn read_selection(&mut self, node: &Node, path: &str) -> Option<Vec<String>> {
+        let Value::Seq(items) = &node.value else {
+            self.expected(
+                node,
+                path,
+                "a list of the file's scan names or 0-based indices (with `e57:` or `las:`)",
+            );
+            return None;
+        };
+        let mut out = Vec::new();
+        let mut ok = true;
+        for (k, item) in items.iter().enumerate() {
+            match &item.value {
+                Value::Str(s) => out.push(s.clone()),
+                Value::Int(i) if *i >= 0 => out.push(i.to_string()),
+                _ => {
+                    self.expected(item, &index(path, k), "a scan name or a 0-based index");
+                    ok = false;
+                }
+            }
+        }
+        ok.then_some(out)
+    }
+
+    /// The scans of an `e57:` or `las:` file, as selected by `wanted`; false when the file
+    /// could not be read or a selection matched nothing.
+    fn read_container(
+        &mut self,
+        key: &str,
+        file: &Path,
+        node: &Node,
+        field: &str,
+        wanted: &[String],
+        drafts: &mut Vec<ScanDraft>,
+    ) -> bool {
+        let listed = if key == "e57" {
+            container_e57(file, wanted)
+        } else {
+            container_las(file, wanted)
+        };
+        match listed {
+            Ok(scans) => {
+                for (name, pose, source) in scans {
+                    let label = format!("{key} scan `{name}`");
+                    drafts.push(ScanDraft {
+                        name: Some(name),
+                        path: Some(file.to_path_buf()),
+                        pose: Some(pose),
+                        weight: None,
+                        noise_sigma: None,
+                        source,
+                        name_loc: Loc::of(node),
+                        name_field: field.to_string(),
+                        label,
+                    });
+                }
+                true
+            }
+            Err(message) => {
+                self.push(Loc::of(node), field, message);
+                false
+            }
+        }
     }
 
     fn parse_scan(&mut self, node: &Node, path: &str) -> ScanDraft {
@@ -1589,6 +1726,7 @@ impl Checker {
             pose: None,
             weight: None,
             noise_sigma: None,
+            source: ScanSource::Ply,
             name_loc: Loc::of(node),
             name_field: join(path, "name"),
             label: path.rsplit('.').next().unwrap_or(path).to_string(),
@@ -1611,10 +1749,21 @@ impl Checker {
                         None => draft.name = Some(stem),
                         Some(why) => self.push(
                             Loc::of(n),
-                            field,
+                            field.clone(),
                             format!("the scan name `{stem}` taken from the file name {why}; give the scan a `name`"),
                         ),
                     }
+                }
+                if has_extension(&p, "e57") {
+                    self.push(
+                        Loc::of(n),
+                        field,
+                        "an E57 file holds its scans with their poses: name it with the job's `e57:` key (and pick scans with `scans: [names or indices]`) instead of a `scans:` entry",
+                    );
+                } else if crate::io::las::is_las_path(&p) {
+                    draft.source = ScanSource::Las {
+                        point_source_id: None,
+                    };
                 }
                 draft.path = Some(p);
             }
@@ -1882,7 +2031,46 @@ impl Checker {
             per_scan_dir: None,
             ascii: false,
             poses: None,
+            e57: None,
+            las: None,
         };
+        for key in ["e57", "las"] {
+            let Some(n) = fields.get(key) else {
+                continue;
+            };
+            let field = join(path, key);
+            let Some(p) = self.read_path(n, &field) else {
+                continue;
+            };
+            let ok = if key == "e57" {
+                has_extension(&p, "e57")
+            } else {
+                crate::io::las::is_las_path(&p)
+            };
+            if !ok {
+                self.push(
+                    Loc::of(n),
+                    field.clone(),
+                    if key == "e57" {
+                        "expected a file name ending in `.e57`"
+                    } else {
+                        "expected a file name ending in `.las` or `.laz` (`.laz` is compressed)"
+                    },
+                );
+                continue;
+            }
+            files.push(OutputFile {
+                path: p.clone(),
+                field,
+                loc: Loc::of(n),
+                what: format!("the {key} output"),
+            });
+            if key == "e57" {
+                spec.e57 = Some(p);
+            } else {
+                spec.las = Some(p);
+            }
+        }
         if let Some(n) = fields.get("merged") {
             let field = join(path, "merged");
             if let Some(p) = self.read_path(n, &field) {
@@ -1932,14 +2120,14 @@ impl Checker {
                 spec.poses = Some(p);
             }
         }
-        if ["merged", "per_scan_dir", "poses"]
+        if ["merged", "per_scan_dir", "poses", "e57", "las"]
             .iter()
             .all(|k| fields.get(k).is_none())
         {
             self.push(
                 fields.loc,
                 path,
-                "give at least one of `merged` (one world-frame PLY), `per_scan_dir` (one PLY per scan) and `poses` (the scans with their refined poses, as a config)",
+                "give at least one of `merged` (one world-frame PLY), `per_scan_dir` (one PLY per scan), `poses` (the scans with their refined poses, as a config), `e57` (one E57 file) and `las` (one LAS/LAZ file)",
             );
         }
 
@@ -2146,6 +2334,76 @@ fn read_normal_method(cx: &mut Checker, node: &Node, path: &str) -> Option<Norma
 
 /// Why `name` is not usable as a file name (job names, scan names, which
 /// become `<name>.ply` in `per_scan_dir`), or `None` when it is fine.
+/// A scan of an `e57:` or `las:` file: name, pose, where its points are.
+type ContainerScan = (String, Pose, ScanSource);
+
+/// The Data3D of an E57 file that `wanted` selects (all when empty).
+fn container_e57(file: &Path, wanted: &[String]) -> Result<Vec<ContainerScan>, String> {
+    let all = crate::io::e57::list_scans(file).map_err(|e| e.to_string())?;
+    let picked = crate::io::e57::select_scans(file, &all, wanted).map_err(|e| e.to_string())?;
+    Ok(picked
+        .into_iter()
+        .map(|s| (s.name, s.pose, ScanSource::E57 { index: s.index }))
+        .collect())
+}
+
+/// The strips (`point_source_id`) of a LAS/LAZ file that `wanted` selects by name or id
+/// (all when empty), each with the identity pose (LAS coordinates are world coordinates).
+fn container_las(file: &Path, wanted: &[String]) -> Result<Vec<ContainerScan>, String> {
+    let f = crate::io::las::read_file(file).map_err(|e| e.to_string())?;
+    let strips: Vec<(String, u16)> = crate::io::las::point_source_ids(&f)
+        .iter()
+        .map(|&(id, _)| (crate::io::las::strip_name(file, id), id))
+        .collect();
+    if strips.is_empty() {
+        return Err(format!(
+            "{}: the LAS/LAZ file has no points; expected at least one",
+            file.display()
+        ));
+    }
+    let picked: Vec<(String, u16)> = if wanted.is_empty() {
+        strips
+    } else {
+        wanted
+            .iter()
+            .map(|w| {
+                strips
+                    .iter()
+                    .find(|(n, id)| n == w || id.to_string() == *w)
+                    .cloned()
+                    .ok_or_else(|| {
+                        let known: Vec<String> =
+                            strips.iter().map(|(n, id)| format!("{id} '{n}'")).collect();
+                        format!(
+                            "{}: no strip named '{w}' or with point_source_id {w} (strips: {})",
+                            file.display(),
+                            known.join(", ")
+                        )
+                    })
+            })
+            .collect::<Result<_, _>>()?
+    };
+    Ok(picked
+        .into_iter()
+        .map(|(n, id)| {
+            (
+                n,
+                Pose::identity(),
+                ScanSource::Las {
+                    point_source_id: Some(id),
+                },
+            )
+        })
+        .collect())
+}
+
+/// Whether `path` ends in `.<ext>` (any case).
+fn has_extension(path: &Path, ext: &str) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
+}
+
 fn file_name_problem(name: &str) -> Option<&'static str> {
     if name.is_empty() {
         return Some("is empty");

@@ -1205,9 +1205,10 @@ mod tests {
 
     #[test]
     fn names_are_safe_and_unique() {
-        let mk = |n: Option<&str>| PointCloud {
-            name: n.map(String::from),
-            ..PointCloud::default()
+        let mk = |n: Option<&str>| {
+            let mut pc = PointCloud::default();
+            pc.name = n.map(String::from);
+            pc
         };
         let names = scan_names(&[mk(Some("Scan 1")), mk(None), mk(Some("Scan 1")), mk(Some(".."))]);
         assert_eq!(names, ["Scan_1", "scan1", "Scan_1-2", "scan3"]);

@@ -540,8 +540,10 @@ mod tests {
         assert!(err.contains("scan 'a'") && err.contains("x = 1000000000000"), "{err}");
         moved[5][0] = cloud.positions[5][0];
         let out = LasOut {
+            name: "a",
             positions: &moved,
-            ..out
+            cloud: &cloud,
+            source: &scan,
         };
         let laz = dir.path().join("b.laz");
         let bytes = write_las_bytes(&laz, &[out]).unwrap();
@@ -551,6 +553,15 @@ mod tests {
         assert_eq!(c2.columns, cloud.columns);
         assert_eq!(c2.positions[3], cloud.positions[3]);
         assert!((c2.positions[4][2] - moved[4][2]).abs() <= 0.005);
-        assert_eq!(back.header.vlrs().len(), file.header.vlrs().len());
+        let user = |h: &Header| -> Vec<las::Vlr> {
+            h.vlrs()
+                .iter()
+                .filter(|v| !las::laz::is_laszip_vlr(v))
+                .cloned()
+                .collect()
+        };
+        assert_eq!(user(&back.header), user(&file.header));
+        assert_eq!(user(&back.header).len(), 1);
+        assert!(back.header.point_format().is_compressed);
     }
 }

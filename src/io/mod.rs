@@ -37,3 +37,16 @@ pub(crate) fn read_text_limited(path: &Path, limit: u64, what: &str) -> io::Resu
         )
     })
 }
+
+/// What a scan read from an E57 or LAS/LAZ file keeps so that it can be written back in
+/// its own format ([`e57::stage_e57`], [`las::stage_las`]).
+#[derive(Debug, Clone, Default)]
+pub enum ScanData {
+    /// A PLY file: nothing beyond its cloud.
+    #[default]
+    Ply,
+    /// One Data3D of an E57 file.
+    E57(Box<e57::E57Scan>),
+    /// Points of a LAS/LAZ file.
+    Las(Box<las::LasScan>),
+}
