@@ -13,7 +13,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use beltrami::io::config::{self, JobSpec, OutputSpec, ScanSpec};
+use beltrami::io::config::{self, JobSpec, OutputSpec, ScanSource, ScanSpec};
+use beltrami::io::{e57, las};
 use beltrami::job;
 use beltrami::params::{NoiseSigma, Params, UpdateMode};
 use beltrami::pipeline::{IterationStats, Observer};
@@ -43,7 +44,7 @@ fn say_raw(text: &str) {
 #[derive(Debug, Parser)]
 #[command(name = "beltrami", version, about, long_about = None)]
 #[command(
-    after_help = "Examples:\n  beltrami check configs/bunny.yaml\n  beltrami run configs/bunny.yaml --report out/report.json\n  beltrami denoise a.ply b.ply -o denoised.ply --sigma auto\n\nExit codes: 0 all jobs succeeded, 1 some job failed, 2 usage or config error, 130 interrupted (SIGINT, SIGTERM, SIGHUP)."
+    after_help = "Examples:\n  beltrami check configs/bunny.yaml\n  beltrami run configs/bunny.yaml --report out/report.json\n  beltrami denoise a.ply b.ply -o denoised.ply --sigma auto\n  beltrami denoise scans.e57 -o denoised.e57\n  beltrami denoise strips.laz -o denoised.laz\n\nExit codes: 0 all jobs succeeded, 1 some job failed, 2 usage or config error, 130 interrupted (SIGINT, SIGTERM, SIGHUP)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -56,7 +57,9 @@ enum Command {
     Run(RunArgs),
     /// Validate a config, its scan files and poses; print what would run; write nothing.
     Check(CheckArgs),
-    /// Denoise PLY clouds already in one frame, without a config: each input is one channel.
+    /// Denoise scans without a config: PLY clouds already in one frame (one channel each),
+    /// E57 files (each Data3D a channel, with its pose) or LAS/LAZ files (each
+    /// point_source_id a channel).
     Denoise(DenoiseArgs),
     /// Make a registered scan set with known ground truth (a virtual range scanner).
     Synth(synth::SynthArgs),
@@ -123,11 +126,13 @@ enum UpdateArg {
 
 #[derive(Debug, Args)]
 struct DenoiseArgs {
-    /// Input PLY files, one channel each, all in the same frame.
-    #[arg(required = true, value_name = "IN.ply")]
+    /// Input files: PLY (one channel each, all in the same frame), E57 (each Data3D one
+    /// channel, posed by its pose), LAS/LAZ (each point_source_id one channel).
+    #[arg(required = true, value_name = "IN.ply|IN.e57|IN.las|IN.laz")]
     inputs: Vec<PathBuf>,
-    /// Output PLY with all input points, denoised.
-    #[arg(short, long, value_name = "OUT.ply")]
+    /// Output with all input points, denoised: PLY (world frame, merged), E57 (one Data3D
+    /// per scan, as read) or LAS/LAZ (the input records, as read), by its extension.
+    #[arg(short, long, value_name = "OUT.ply|OUT.e57|OUT.las|OUT.laz")]
     output: PathBuf,
     /// Noise level σ in world units, or `auto` to estimate it.
     #[arg(
@@ -517,36 +522,68 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
     }
     let mut scans: Vec<ScanSpec> = Vec::new();
     for p in &a.inputs {
-        let stem = p
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "scan".into());
-        let mut name = stem.clone();
-        let mut k = 2;
-        while scans.iter().any(|s| s.name == name) {
-            name = format!("{stem}-{k}");
-            k += 1;
+        // (name, pose, source) of each scan the file holds
+        let found: Vec<(String, Pose, ScanSource)> = if has_extension(p, "e57") {
+            e57::list_scans(p)?
+                .into_iter()
+                .map(|s| (s.name, s.pose, ScanSource::E57 { index: s.index }))
+                .collect()
+        } else if las::is_las_path(p) {
+            let file = las::read_file(p)?;
+            las::point_source_ids(&file)
+                .into_iter()
+                .map(|(id, _)| {
+                    (
+                        las::strip_name(p, id),
+                        Pose::identity(),
+                        ScanSource::Las {
+                            point_source_id: Some(id),
+                        },
+                    )
+                })
+                .collect()
+        } else {
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "scan".into());
+            vec![(stem, Pose::identity(), ScanSource::Ply)]
+        };
+        for (stem, pose, source) in found {
+            let mut name = stem.clone();
+            let mut k = 2;
+            while scans.iter().any(|s| s.name == name) {
+                name = format!("{stem}-{k}");
+                k += 1;
+            }
+            scans.push(ScanSpec {
+                name,
+                path: p.clone(),
+                pose,
+                weight: None,
+                noise_sigma: None,
+                source,
+            });
         }
-        scans.push(ScanSpec {
-            name,
-            path: p.clone(),
-            pose: Pose::identity(),
-            weight: None,
-            noise_sigma: None,
-            source: Default::default(),
-        });
     }
+    let (merged, e57_out, las_out) = if has_extension(&a.output, "e57") {
+        (None, Some(a.output.clone()), None)
+    } else if las::is_las_path(&a.output) {
+        (None, None, Some(a.output.clone()))
+    } else {
+        (Some(a.output.clone()), None, None)
+    };
     let spec = JobSpec {
         name: "denoise".into(),
         targets: (0..scans.len()).collect(),
         scans,
         output: OutputSpec {
-            merged: Some(a.output.clone()),
+            merged,
             per_scan_dir: None,
             ascii: a.common.ascii,
             poses: None,
-            e57: None,
-            las: None,
+            e57: e57_out,
+            las: las_out,
         },
         params,
         notes: Vec::new(),
@@ -554,6 +591,13 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
     job::check_outputs(&spec)?;
     let threads = init_threads(a.common.threads)?;
     run_jobs(None, &[spec], &a.common, threads, false)
+}
+
+/// Whether `path` ends in `.<ext>` (any case).
+fn has_extension(path: &Path, ext: &str) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
 }
 
 /// Progress bar on a terminal; nothing otherwise.

@@ -2,6 +2,7 @@
 //! on hostile input (`parsers`: fuzz corpus replay, absurd sizes, PLY round trips).
 mod bunny;
 mod cli;
+mod formats;
 mod hardening;
 mod interscan;
 mod other_tools;
