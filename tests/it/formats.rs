@@ -89,7 +89,6 @@ fn ply_to_e57_to_ply_keeps_every_coordinate_bit_and_attribute() {
 fn one_e57_with_poses_denoises_like_ply_plus_yaml() {
     let set = synth_set(SPHERE, 0.01, 3, 50, 11, "");
     let dir = set.dir.path();
-    run_ok(&set.config);
     let scans = config_scans(&set.config);
     let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> = scans
         .iter()
@@ -97,6 +96,23 @@ fn one_e57_with_poses_denoises_like_ply_plus_yaml() {
         .collect();
     let e57 = dir.join("set.e57");
     be57::write_clouds(&e57, &clouds).unwrap();
+    // The PLY + YAML set with the very poses the E57 file holds (translation +
+    // quaternion): a matrix pose turned into a quaternion is another pose by ~1e-16,
+    // enough to flip the flow's discrete choices (coverage, triangulation) at a few points.
+    let reader = e57::E57Reader::from_file(&e57).unwrap();
+    let mut yaml = String::from("version: 1\nparams:\n  noise_sigma: 0.01\njobs:\n  - name: synth\n    scans:\n");
+    for ((name, _, _), pc) in scans.iter().zip(reader.pointclouds()) {
+        let t = pc.transform.unwrap();
+        let (q, tr) = (t.rotation, t.translation);
+        yaml.push_str(&format!(
+            "      - {{ path: {name}.ply, translation: [{}, {}, {}], quaternion: [{}, {}, {}, {}] }}\n",
+            tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w
+        ));
+    }
+    yaml.push_str("    output:\n      merged: out/denoised.ply\n");
+    let ply_config = dir.join("ply.yaml");
+    std::fs::write(&ply_config, yaml).unwrap();
+    run_ok(&ply_config);
     let config = dir.join("e57.yaml");
     std::fs::write(
         &config,
