@@ -17,11 +17,11 @@ use crate::flow::registration::{RegistrationReport, RigidMotion};
 use crate::interscan::{inter_scan_residual, InterScan};
 use crate::io::atomic::{self, Staged};
 use crate::io::config::{JobSpec, ScanSource};
-use crate::io::{e57, las, ScanData};
 use crate::io::ply::{
     self, Column, ColumnData, Encoding, PlyCloud, PlyError, ReadOptions, ScalarType,
 };
 use crate::io::poses::{self, PosesConfig, PosesError, PosesScan};
+use crate::io::{e57, las, ScanData};
 use crate::params::{NonFinitePolicy, Params, RegistrationMode};
 use crate::pipeline::{self, DenoiseReport, IterationStats, Observer, ScanInput};
 use crate::resources::{self, Budget, BudgetSource, MemoryEstimate, ScanCounts};

@@ -1428,7 +1428,8 @@ impl Checker {
                         };
                         match wanted {
                             Some(wanted) => {
-                                if !self.read_container(key, &file, n, &field, &wanted, &mut drafts) {
+                                if !self.read_container(key, &file, n, &field, &wanted, &mut drafts)
+                                {
                                     scans_known = false;
                                 }
                             }

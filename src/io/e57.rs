@@ -21,8 +21,8 @@ use std::io::{Cursor, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use e57::{
-    E57Reader, E57Writer, Extension, PointCloud, Quaternion, Record, RecordDataType,
-    RecordName, RecordValue, Transform, Translation,
+    E57Reader, E57Writer, Extension, PointCloud, Quaternion, Record, RecordDataType, RecordName,
+    RecordValue, Transform, Translation,
 };
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 
@@ -383,18 +383,10 @@ fn column_of(record: &Record, values: &[RecordValue], rows: &[usize]) -> ColumnD
         RecordDataType::Integer { min, max } => match integer_type(*min, *max) {
             Some(ScalarType::U8) => ColumnData::U8(rows.iter().map(|&i| int(i) as u8).collect()),
             Some(ScalarType::I8) => ColumnData::I8(rows.iter().map(|&i| int(i) as i8).collect()),
-            Some(ScalarType::U16) => {
-                ColumnData::U16(rows.iter().map(|&i| int(i) as u16).collect())
-            }
-            Some(ScalarType::I16) => {
-                ColumnData::I16(rows.iter().map(|&i| int(i) as i16).collect())
-            }
-            Some(ScalarType::U32) => {
-                ColumnData::U32(rows.iter().map(|&i| int(i) as u32).collect())
-            }
-            Some(ScalarType::I32) => {
-                ColumnData::I32(rows.iter().map(|&i| int(i) as i32).collect())
-            }
+            Some(ScalarType::U16) => ColumnData::U16(rows.iter().map(|&i| int(i) as u16).collect()),
+            Some(ScalarType::I16) => ColumnData::I16(rows.iter().map(|&i| int(i) as i16).collect()),
+            Some(ScalarType::U32) => ColumnData::U32(rows.iter().map(|&i| int(i) as u32).collect()),
+            Some(ScalarType::I32) => ColumnData::I32(rows.iter().map(|&i| int(i) as i32).collect()),
             _ => ColumnData::F64(rows.iter().map(|&i| num(i)).collect()),
         },
         RecordDataType::Double { .. } | RecordDataType::ScaledInteger { .. } => {
@@ -409,6 +401,8 @@ fn find(proto: &[Record], name: &RecordName) -> Option<usize> {
 
 /// Reads Data3D `index` of an E57 file: its valid points (Data3D frame), attributes and
 /// pose. Errors name the file, the scan and what was expected.
+// Values are column-major: one record index reads several columns.
+#[allow(clippy::needless_range_loop)]
 pub fn read_scan(path: &Path, index: usize) -> Result<(E57Read, Pose), E57Error> {
     let mut reader = E57Reader::from_file(path).map_err(|e| file_error(path, e))?;
     let pcs = reader.pointclouds();
@@ -475,14 +469,12 @@ pub fn read_scan(path: &Path, index: usize) -> Result<(E57Read, Pose), E57Error>
         .iter()
         .map(|_| Vec::with_capacity(n.min(1 << 24)))
         .collect();
-    let iter = reader
-        .pointcloud_raw(pc)
-        .map_err(|e| E57Error::Points {
-            path: path.to_path_buf(),
-            index,
-            scan: name.clone(),
-            message: error_text(&e),
-        })?;
+    let iter = reader.pointcloud_raw(pc).map_err(|e| E57Error::Points {
+        path: path.to_path_buf(),
+        index,
+        scan: name.clone(),
+        message: error_text(&e),
+    })?;
     for point in iter {
         let point = point.map_err(|e| E57Error::Points {
             path: path.to_path_buf(),
@@ -962,7 +954,9 @@ pub fn write_e57_to<W: Read + Write + Seek>(
             None => {
                 let (p, v, n) = from_cloud(scan);
                 notes.extend(n);
-                if p.iter().any(|r| matches!(r.name, RecordName::Unknown { .. })) {
+                if p.iter()
+                    .any(|r| matches!(r.name, RecordName::Unknown { .. }))
+                {
                     register(
                         &mut writer,
                         Extension::new(BELTRAMI_NAMESPACE, BELTRAMI_URL),
@@ -1125,10 +1119,8 @@ mod tests {
             *p = p.map(|v| f64::from(v as f32));
         }
         b.columns.retain(|c| c.name != "confidence");
-        let pa =
-            Pose::from_translation_quaternion([1.0, -2.0, 0.5], [0.1, 0.2, 0.3, 0.9]).unwrap();
-        let pb = Pose::from_translation_quaternion([5e5, 4e6, 10.0], [0.0, 0.0, 0.0, 1.0])
-            .unwrap();
+        let pa = Pose::from_translation_quaternion([1.0, -2.0, 0.5], [0.1, 0.2, 0.3, 0.9]).unwrap();
+        let pb = Pose::from_translation_quaternion([5e5, 4e6, 10.0], [0.0, 0.0, 0.0, 1.0]).unwrap();
         write_clouds(&path, &[("a", pa, &a), ("b scan", pb, &b)]).unwrap();
         let scans = list_scans(&path).unwrap();
         assert_eq!(scans.len(), 2);
@@ -1146,7 +1138,10 @@ mod tests {
         // Written twice: the same bytes (deterministic GUIDs).
         let other = dir.path().join("again.e57");
         write_clouds(&other, &[("a", pa, &a), ("b scan", pb, &b)]).unwrap();
-        assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(&other).unwrap());
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            std::fs::read(&other).unwrap()
+        );
     }
 
     #[test]
@@ -1210,7 +1205,12 @@ mod tests {
             pc.name = n.map(String::from);
             pc
         };
-        let names = scan_names(&[mk(Some("Scan 1")), mk(None), mk(Some("Scan 1")), mk(Some(".."))]);
+        let names = scan_names(&[
+            mk(Some("Scan 1")),
+            mk(None),
+            mk(Some("Scan 1")),
+            mk(Some("..")),
+        ]);
         assert_eq!(names, ["Scan_1", "scan1", "Scan_1-2", "scan3"]);
     }
 
@@ -1225,8 +1225,8 @@ mod tests {
 
     #[test]
     fn transforms_keep_the_rotation() {
-        let p = Pose::from_translation_quaternion([1.0, 2.0, 3.0], [-0.5, 0.5, -0.5, -0.5])
-            .unwrap();
+        let p =
+            Pose::from_translation_quaternion([1.0, 2.0, 3.0], [-0.5, 0.5, -0.5, -0.5]).unwrap();
         let t = transform_of(&p);
         assert!(t.rotation.w >= 0.0);
         let q = &t.rotation;

@@ -537,7 +537,10 @@ mod tests {
             source: &scan,
         };
         let err = write_las_bytes(&path, &[out]).unwrap_err().to_string();
-        assert!(err.contains("scan 'a'") && err.contains("x = 1000000000000"), "{err}");
+        assert!(
+            err.contains("scan 'a'") && err.contains("x = 1000000000000"),
+            "{err}"
+        );
         moved[5][0] = cloud.positions[5][0];
         let out = LasOut {
             name: "a",

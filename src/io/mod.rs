@@ -2,8 +2,8 @@
 //! poses written back as a config.
 pub mod atomic;
 pub mod conf;
-pub mod e57;
 pub mod config;
+pub mod e57;
 pub mod las;
 pub mod ply;
 pub mod poses;

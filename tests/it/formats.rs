@@ -90,17 +90,17 @@ fn one_e57_with_poses_denoises_like_ply_plus_yaml() {
     let set = synth_set(SPHERE, 0.01, 3, 50, 11, "");
     let dir = set.dir.path();
     let scans = config_scans(&set.config);
-    let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> = scans
-        .iter()
-        .map(|(n, p, c)| (n.as_str(), *p, c))
-        .collect();
+    let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> =
+        scans.iter().map(|(n, p, c)| (n.as_str(), *p, c)).collect();
     let e57 = dir.join("set.e57");
     be57::write_clouds(&e57, &clouds).unwrap();
     // The PLY + YAML set with the very poses the E57 file holds (translation +
     // quaternion): a matrix pose turned into a quaternion is another pose by ~1e-16,
     // enough to flip the flow's discrete choices (coverage, triangulation) at a few points.
     let reader = e57::E57Reader::from_file(&e57).unwrap();
-    let mut yaml = String::from("version: 1\nparams:\n  noise_sigma: 0.01\njobs:\n  - name: synth\n    scans:\n");
+    let mut yaml = String::from(
+        "version: 1\nparams:\n  noise_sigma: 0.01\njobs:\n  - name: synth\n    scans:\n",
+    );
     for ((name, _, _), pc) in scans.iter().zip(reader.pointclouds()) {
         let t = pc.transform.unwrap();
         let (q, tr) = (t.rotation, t.translation);
@@ -163,10 +163,8 @@ fn cli_denoises_an_e57_without_a_config() {
     let set = synth_set(SPHERE, 0.01, 3, 40, 3, "");
     let dir = set.dir.path();
     let scans = config_scans(&set.config);
-    let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> = scans
-        .iter()
-        .map(|(n, p, c)| (n.as_str(), *p, c))
-        .collect();
+    let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> =
+        scans.iter().map(|(n, p, c)| (n.as_str(), *p, c)).collect();
     let e57 = dir.join("set.e57");
     be57::write_clouds(&e57, &clouds).unwrap();
     let before = bytes(&e57);
@@ -190,7 +188,9 @@ fn cli_denoises_an_e57_without_a_config() {
     let merged = read(&dir.join("out.ply"));
     assert_eq!(
         merged.positions.len(),
-        out.iter().map(|(_, r)| r.cloud.positions.len()).sum::<usize>()
+        out.iter()
+            .map(|(_, r)| r.cloud.positions.len())
+            .sum::<usize>()
     );
 }
 
@@ -203,21 +203,37 @@ fn foreign_e57_files_are_read_and_written_back_with_their_structure() {
     assert!(r.scan.spherical);
     assert_eq!(r.cloud.positions.len(), 180);
     for (k, p) in r.cloud.positions.iter().enumerate() {
-        let a = (2 * k) as f64 * (3.14 / 360.0);
+        // The generator's own step: 3.14 (not π) over 360.
+        #[allow(clippy::approx_constant)]
+        let step = 3.14 / 360.0;
+        let a = (2 * k) as f64 * step;
         let want = [a.cos() * a.cos(), a.cos() * a.sin(), a.sin()];
         assert!((0..3).all(|j| (p[j] - want[j]).abs() < 1e-12), "{k}: {p:?}");
     }
     // Integer and scaled-integer intensities.
     let (r, _) = be57::read_scan(&fixture("e57/integer_intensity.e57"), 0).unwrap();
-    let i = r.cloud.columns.iter().find(|c| c.name == "intensity").unwrap();
+    let i = r
+        .cloud
+        .columns
+        .iter()
+        .find(|c| c.name == "intensity")
+        .unwrap();
     assert_eq!(i.data, ColumnData::I8(vec![-66, 66]));
     assert_eq!(r.cloud.positions[1], [4.4, 5.5, 6.6]);
     let (r, _) = be57::read_scan(&fixture("e57/scaled_integer_intensity.e57"), 0).unwrap();
-    let i = r.cloud.columns.iter().find(|c| c.name == "intensity").unwrap();
+    let i = r
+        .cloud
+        .columns
+        .iter()
+        .find(|c| c.name == "intensity")
+        .unwrap();
     let ColumnData::F64(v) = &i.data else {
         panic!("{:?}", i.data)
     };
-    assert!((v[0] + 66.6).abs() < 1e-9 && (v[1] - 66.6).abs() < 1e-9, "{v:?}");
+    assert!(
+        (v[0] + 66.6).abs() < 1e-9 && (v[1] - 66.6).abs() < 1e-9,
+        "{v:?}"
+    );
     // An extension (libE57Format's surface normals).
     let (r, _) = be57::read_scan(&fixture("e57/tiny_pc_with_extension.e57"), 0).unwrap();
     let names: Vec<&str> = r.cloud.columns.iter().map(|c| c.name.as_str()).collect();
@@ -266,10 +282,8 @@ fn corrupt_or_inconsistent_e57_files_fail_naming_file_and_scan() {
     let dir = tempfile::tempdir().unwrap();
     let set = synth_set(SPHERE, 0.01, 2, 30, 1, "");
     let scans = config_scans(&set.config);
-    let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> = scans
-        .iter()
-        .map(|(n, p, c)| (n.as_str(), *p, c))
-        .collect();
+    let clouds: Vec<(&str, beltrami::scanset::Pose, &PlyCloud)> =
+        scans.iter().map(|(n, p, c)| (n.as_str(), *p, c)).collect();
     let good = dir.path().join("good.e57");
     be57::write_clouds(&good, &clouds).unwrap();
     let mut data = bytes(&good);
@@ -278,7 +292,12 @@ fn corrupt_or_inconsistent_e57_files_fail_naming_file_and_scan() {
     let bad = dir.path().join("bad.e57");
     std::fs::write(&bad, &data).unwrap();
     let out_path = dir.path().join("out.ply");
-    let o = beltrami(&["denoise", bad.to_str().unwrap(), "-o", out_path.to_str().unwrap()]);
+    let o = beltrami(&[
+        "denoise",
+        bad.to_str().unwrap(),
+        "-o",
+        out_path.to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(e.contains("bad.e57"), "{e}");
@@ -340,7 +359,9 @@ fn corrupt_or_inconsistent_e57_files_fail_naming_file_and_scan() {
     }
     let err = be57::list_scans(&nopose).unwrap_err().to_string();
     assert!(
-        err.contains("nopose.e57") && err.contains("Data3D 1 ('station_1')") && err.contains("no pose"),
+        err.contains("nopose.e57")
+            && err.contains("Data3D 1 ('station_1')")
+            && err.contains("no pose"),
         "{err}"
     );
     // A `scans:` selection naming no scan.
@@ -400,7 +421,8 @@ fn survey_strips(path: &Path, format: u8, strips: u16, per_side: usize, seed: u6
                     ..Default::default()
                 };
                 if f.has_gps_time {
-                    p.gps_time = Some(2e5 + (s as usize * per_side * per_side + i * per_side + j) as f64);
+                    p.gps_time =
+                        Some(2e5 + (s as usize * per_side * per_side + i * per_side + j) as f64);
                 }
                 if f.has_color {
                     p.color = Some(las::Color::new(i as u16, j as u16, s));
@@ -462,7 +484,10 @@ fn las_to_las_keeps_every_record_scale_offset_and_vlr() {
             let what = format!("{} -> {}", input.display(), out.display());
             assert_eq!(r0, r1, "{what}");
             assert_eq!(h0.transforms(), h1.transforms(), "{what}");
-            assert_eq!(h0.point_format().to_u8().unwrap(), h1.point_format().to_u8().unwrap());
+            assert_eq!(
+                h0.point_format().to_u8().unwrap(),
+                h1.point_format().to_u8().unwrap()
+            );
             assert_eq!(user_vlrs(&h0), user_vlrs(&h1), "{what}");
             assert_eq!(h0.number_of_points(), h1.number_of_points());
             assert_eq!(h0.guid(), h1.guid());
@@ -531,16 +556,31 @@ fn cli_denoises_strips_moving_only_coordinates() {
     assert!(moved > r0.len() / len / 2, "{moved} points moved");
     // Strips are scans: the merged PLY carries each point's point_source_id.
     let ply = dir.path().join("out.ply");
-    let o = beltrami(&["denoise", input.to_str().unwrap(), "-o", ply.to_str().unwrap(), "--sigma", "0.02", "--quiet"]);
+    let o = beltrami(&[
+        "denoise",
+        input.to_str().unwrap(),
+        "-o",
+        ply.to_str().unwrap(),
+        "--sigma",
+        "0.02",
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let merged = read(&ply);
-    let ids = merged.columns.iter().find(|c| c.name == "point_source_id").unwrap();
+    let ids = merged
+        .columns
+        .iter()
+        .find(|c| c.name == "point_source_id")
+        .unwrap();
     let ColumnData::U16(ids) = &ids.data else {
         panic!()
     };
     assert_eq!(ids.iter().filter(|&&i| i == 101).count(), 14 * 14);
     // Survey coordinates come back in the survey frame.
-    assert!(merged.positions.iter().all(|p| (p[0] - 512_010.0).abs() < 20.0));
+    assert!(merged
+        .positions
+        .iter()
+        .all(|p| (p[0] - 512_010.0).abs() < 20.0));
 }
 
 #[test]
@@ -553,10 +593,18 @@ fn bad_las_files_fail_naming_the_file() {
     let bad = dir.path().join("bad.las");
     std::fs::write(&bad, &data).unwrap();
     let out = dir.path().join("out.las");
-    let o = beltrami(&["denoise", bad.to_str().unwrap(), "-o", out.to_str().unwrap()]);
+    let o = beltrami(&[
+        "denoise",
+        bad.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     let e = stderr(&o);
-    assert!(e.contains("bad.las") && e.contains("cannot read the LAS/LAZ file"), "{e}");
+    assert!(
+        e.contains("bad.las") && e.contains("cannot read the LAS/LAZ file"),
+        "{e}"
+    );
     // Truncated: fewer records than the header declares.
     let cut = dir.path().join("cut.las");
     std::fs::write(&cut, &bytes(&good)[..bytes(&good).len() - 40]).unwrap();
@@ -573,5 +621,8 @@ fn bad_las_files_fail_naming_the_file() {
     let o = beltrami(&["check", config.to_str().unwrap()]);
     assert!(!o.status.success());
     let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
-    assert!(text.contains("good.las") && text.contains("point_source_id 7"), "{text}");
+    assert!(
+        text.contains("good.las") && text.contains("point_source_id 7"),
+        "{text}"
+    );
 }
