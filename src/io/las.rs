@@ -424,6 +424,80 @@ pub fn stage_las(path: &Path, scans: &[LasOut<'_>]) -> Result<Staged, LasError> 
     })
 }
 
+/// Writes clouds as the strips of a new LAS 1.4 (point format 1, or LAZ when `path` ends
+/// in `.laz`) through a temporary renamed into place: each `(point_source_id, cloud)` its
+/// points with that id, its `intensity` column (integers) and `gps_time` kept when present.
+/// Coordinates are stored as `scale · X + offset`, the offset the whole-unit floor of the
+/// smallest coordinate.
+pub fn write_strips(path: &Path, strips: &[(u16, &PlyCloud)], scale: f64) -> Result<(), LasError> {
+    let fail = |message: String| LasError::Write {
+        path: path.to_path_buf(),
+        message,
+    };
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(fail(format!("scale {scale}: expected a positive number")));
+    }
+    let mut lo = [f64::INFINITY; 3];
+    for (_, c) in strips {
+        for p in &c.positions {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+            }
+        }
+    }
+    let offset = lo.map(|v| if v.is_finite() { v.floor() } else { 0.0 });
+    let mut b = Builder::from((1, 4));
+    b.point_format = las::point::Format::new(1).map_err(|e| fail(e.to_string()))?;
+    b.point_format.is_compressed = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("laz"));
+    b.generating_software = format!("beltrami {}", env!("CARGO_PKG_VERSION"));
+    let t = |o: f64| las::Transform { scale, offset: o };
+    b.transforms = las::Vector {
+        x: t(offset[0]),
+        y: t(offset[1]),
+        z: t(offset[2]),
+    };
+    let header = b.into_header().map_err(|e| fail(format!("header: {e}")))?;
+    let mut writer =
+        Writer::new(Cursor::new(Vec::new()), header).map_err(|e| fail(e.to_string()))?;
+    for (id, c) in strips {
+        let column = |name: &str| c.columns.iter().find(|col| col.name == name);
+        let intensity = column("intensity");
+        let gps = column("gps_time");
+        for (i, p) in c.positions.iter().enumerate() {
+            let intensity = match intensity.map(|col| &col.data) {
+                Some(ColumnData::U16(v)) => v[i],
+                Some(ColumnData::U8(v)) => u16::from(v[i]),
+                _ => 0,
+            };
+            let gps_time = match gps.map(|col| &col.data) {
+                Some(ColumnData::F64(v)) => v[i],
+                _ => 0.0,
+            };
+            let point = las::Point {
+                x: p[0],
+                y: p[1],
+                z: p[2],
+                intensity,
+                return_number: 1,
+                number_of_returns: 1,
+                point_source_id: *id,
+                gps_time: Some(gps_time),
+                ..Default::default()
+            };
+            writer
+                .write_point(point)
+                .map_err(|e| fail(format!("strip {id}, point {i}: {e}")))?;
+        }
+    }
+    let bytes = writer
+        .into_inner()
+        .map_err(|e| fail(e.to_string()))?
+        .into_inner();
+    atomic::write_atomically(path, |w| w.write_all(&bytes)).map_err(|e| fail(e.to_string()))
+}
+
 /// Whether `path` names a LAS or LAZ file (by extension).
 pub fn is_las_path(path: &Path) -> bool {
     path.extension()
@@ -518,6 +592,20 @@ mod tests {
             let bytes = write_las_bytes(&path, &outs).unwrap();
             assert_eq!(bytes, std::fs::read(&path).unwrap(), "format {format}");
         }
+    }
+
+    #[test]
+    fn new_strips_read_back_as_scans() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("new.laz");
+        let a = PlyCloud::new(vec![[512_000.25, 5_400_000.5, 12.0]; 4], ScalarType::F64);
+        let b = PlyCloud::new(vec![[512_001.0, 5_400_001.0, 13.5]; 3], ScalarType::F64);
+        write_strips(&path, &[(4, &a), (9, &b)], 0.001).unwrap();
+        let file = Arc::new(read_file(&path).unwrap());
+        assert_eq!(point_source_ids(&file), vec![(4, 4), (9, 3)]);
+        let (c, _) = scan_cloud(&file, Some(9)).unwrap();
+        assert_eq!(c.positions, b.positions);
+        assert_eq!(file.points.transforms().x.offset, 512_000.0);
     }
 
     #[test]
