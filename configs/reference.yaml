@@ -45,6 +45,10 @@ params:                           # defaults for every job; a job's own `params`
 jobs:                             # required, at least one
   - name: reference               # required, unique; letters, digits, `_`, `-`, `.` and the like (used in file names)
     stanford_conf: ../data/bunny/bun.conf   # optional Stanford .conf; its scans come first, named by file stem
+    # Instead of stanford_conf and scans (docs/formats.md):
+    #   e57: scans.e57            # every Data3D of an E57 file is a scan, posed by its pose
+    #   las: strips.laz           # every point_source_id of a LAS/LAZ file is a scan (identity pose)
+    #   scans: [0, Station_2]     # with e57 or las: optional, the file's scans by name or 0-based index (LAS: point_source_id)
     scans:                        # optional list (stanford_conf, scans, or both; at least one scan in all)
       - path: ../data/bunny/bun_zipper.ply  # required; relative to this file's folder (here: the reconstructed model, as an extra channel)
         name: zipper              # optional, default the file stem; unique within the job
@@ -56,8 +60,10 @@ jobs:                             # required, at least one
         quaternion: [0.0, 0.0, 0.0, 1.0]
     denoise: all                  # all | list of scan names and/or 0-based indices into the job's scans
     params: {}                    # optional, same keys as the top-level params; overrides them for this job
-    output:                       # required; at least one of merged, per_scan_dir and poses
+    output:                       # required; at least one of merged, per_scan_dir, poses, e57 and las
       merged: out/reference/denoised.ply   # all denoised target points, world frame
       per_scan_dir: out/reference/scans    # one <scan name>.ply per target scan, in its sensor frame
       ascii: false                # write ASCII PLY instead of binary little endian
       poses: out/reference/poses.yaml      # optional: this job's scans as a config, each pose corrected by the registration's rigid part (input poses when none was applied)
+      # e57: out/reference/denoised.e57    # optional: every scan of the job in one E57 file, one Data3D each with its pose
+      # las: out/reference/denoised.laz    # optional: every scan in one LAS (.las) or LAZ (.laz) file; all scans must come from LAS/LAZ

@@ -8,6 +8,8 @@ version: 1
 
 params:
   noise_sigma: 0.02   # metres: the strips' simulated height noise
+  flow:
+    direction: normal # strips have no sensor position (the pose is the identity): move along the normal
 
 jobs:
   - name: strips

@@ -16,7 +16,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use beltrami::io::config::{self, JobSpec, OutputSpec, ScanSource, ScanSpec};
 use beltrami::io::{e57, las};
 use beltrami::job;
-use beltrami::params::{NoiseSigma, Params, UpdateMode};
+use beltrami::params::{MoveDirection, NoiseSigma, Params, UpdateMode};
 use beltrami::pipeline::{IterationStats, Observer};
 use beltrami::report::{self, JobEntry, JobStatus, OutputFile, RunReport};
 use beltrami::resources;
@@ -565,6 +565,14 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
                 source,
             });
         }
+    }
+    // LAS strips carry no sensor position (their pose's translation is the world origin):
+    // move along the normal rather than along a line of sight from there.
+    if scans
+        .iter()
+        .all(|s| matches!(s.source, ScanSource::Las { .. }))
+    {
+        params.flow.direction = MoveDirection::Normal;
     }
     let (merged, e57_out, las_out) = if has_extension(&a.output, "e57") {
         (None, Some(a.output.clone()), None)
