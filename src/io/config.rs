@@ -2520,6 +2520,68 @@ mod tests {
         }
     }
 
+    #[test]
+    fn e57_and_las_jobs_take_their_scans_from_the_file() {
+        let cfg = parse_example(
+            "version: 1\njobs:\n  - name: e\n    e57: ../data/bunny3.e57\n    scans: [bun315, 0]\n    denoise: [bun000]\n    output: { e57: out/e.e57 }\n  - name: l\n    las: ../data/strips.laz\n    scans: [103, strips-101]\n    output: { las: out/l.las, merged: out/l.ply }\n",
+            "formats.yaml",
+        );
+        let e = &cfg.jobs[0];
+        let names: Vec<&str> = e.scans.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["bun315", "bun000"]);
+        assert_eq!(e.scans[0].source, ScanSource::E57 { index: 2 });
+        assert_eq!(e.targets, [1]);
+        assert!(e.scans[0].pose.translation.norm() > 0.01);
+        assert!(e.output.e57.as_ref().unwrap().ends_with("out/e.e57"));
+        let l = &cfg.jobs[1];
+        let names: Vec<&str> = l.scans.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["strips-103", "strips-101"]);
+        assert_eq!(
+            l.scans[1].source,
+            ScanSource::Las {
+                point_source_id: Some(101)
+            }
+        );
+        assert!(l.output.las.is_some() && l.output.merged.is_some());
+    }
+
+    #[test]
+    fn e57_and_las_keys_are_checked() {
+        let p = problems(
+            "version: 1\njobs:\n  - name: a\n    e57: ../data/bunny3.e57\n    stanford_conf: ../data/bunny/bun.conf\n    output: { merged: out/a.ply }\n  - name: b\n    e57: ../data/bunny3.e57\n    scans: [nine]\n    output: { e57: out/b.ply }\n  - name: c\n    scans:\n      - path: ../data/bunny3.e57\n    output: { las: out/c.las }\n  - name: d\n    las: ../data/strips.laz\n    output: { las: ../data/strips.laz }\n",
+        );
+        assert!(
+            has(
+                &p,
+                4,
+                "jobs[0].e57",
+                "give one of `e57` and `stanford_conf`"
+            ),
+            "{p:#?}"
+        );
+        assert!(
+            has(&p, 8, "jobs[1].e57", "no Data3D named or numbered 'nine'"),
+            "{p:#?}"
+        );
+        assert!(
+            has(&p, 10, "jobs[1].output.e57", "ending in `.e57`"),
+            "{p:#?}"
+        );
+        assert!(
+            has(
+                &p,
+                13,
+                "jobs[2].scans[0].path",
+                "name it with the job's `e57:` key"
+            ),
+            "{p:#?}"
+        );
+        assert!(
+            has(&p, 17, "jobs[3].output.las", "must not overwrite an input"),
+            "{p:#?}"
+        );
+    }
+
     fn has(problems: &[ConfigProblem], line: usize, field: &str, fragment: &str) -> bool {
         problems
             .iter()

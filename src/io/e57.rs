@@ -467,7 +467,8 @@ pub fn read_scan(path: &Path, index: usize) -> Result<(E57Read, Pose), E57Error>
     let n = usize::try_from(pc.records).unwrap_or(usize::MAX);
     let mut values: Vec<Vec<RecordValue>> = proto
         .iter()
-        .map(|_| Vec::with_capacity(n.min(1 << 24)))
+        // The declared count is not trusted for the allocation.
+        .map(|_| Vec::with_capacity(n.min(1 << 20)))
         .collect();
     let iter = reader.pointcloud_raw(pc).map_err(|e| E57Error::Points {
         path: path.to_path_buf(),
@@ -1221,6 +1222,64 @@ mod tests {
         assert_eq!(integer_type(0, 65535), Some(ScalarType::U16));
         assert_eq!(integer_type(-1, 40000), Some(ScalarType::I32));
         assert_eq!(integer_type(0, 1 << 40), None);
+    }
+
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// Any finite positions, float or double, with an integer column: back bit for bit.
+        #[test]
+        fn prop_clouds_round_trip(
+            points in prop::collection::vec(prop::array::uniform3(-1e7f64..1e7), 1..40),
+            single in any::<bool>(),
+            ids in prop::collection::vec(any::<u16>(), 40),
+        ) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("p.e57");
+            let mut c = PlyCloud::new(points.clone(), ScalarType::F64);
+            if single {
+                c.position_type = ScalarType::F32;
+                for p in &mut c.positions {
+                    *p = p.map(|v| f64::from(v as f32));
+                }
+            }
+            c.columns.push(Column {
+                name: "label".into(),
+                data: ColumnData::U16(ids[..points.len()].to_vec()),
+            });
+            write_clouds(&path, &[("s", Pose::identity(), &c)]).unwrap();
+            let (r, _) = read_scan(&path, 0).unwrap();
+            assert_same(&c, &r.cloud);
+        }
+
+        /// Mutated and truncated E57 files give `Ok` or `Err`, never a panic.
+        #[test]
+        fn prop_mutated_files_never_panic(
+            which in 0usize..3,
+            edits in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6),
+            cut in any::<prop::sample::Index>(),
+            truncate in any::<bool>(),
+        ) {
+            let files: [&[u8]; 3] = [
+                include_bytes!("../../tests/fixtures/e57/tiny_spherical.e57"),
+                include_bytes!("../../tests/fixtures/e57/scaled_integer_intensity.e57"),
+                include_bytes!("../../tests/fixtures/e57/tiny_pc_with_extension.e57"),
+            ];
+            let mut bytes = files[which].to_vec();
+            for (at, b) in &edits {
+                let i = at.index(bytes.len());
+                bytes[i] = *b;
+            }
+            if truncate {
+                bytes.truncate(cut.index(bytes.len() + 1));
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("m.e57");
+            std::fs::write(&path, &bytes).unwrap();
+            let _ = read_all(&path);
+        }
     }
 
     #[test]

@@ -594,6 +594,43 @@ mod tests {
         }
     }
 
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// Mutated and truncated LAS/LAZ files give `Ok` or `Err`, never a panic.
+        #[test]
+        fn prop_mutated_files_never_panic(
+            which in 0usize..2,
+            edits in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6),
+            cut in any::<prop::sample::Index>(),
+            truncate in any::<bool>(),
+        ) {
+            let files: [(&str, &[u8]); 2] = [
+                ("m.las", include_bytes!("../../tests/fixtures/las/autzen.las")),
+                ("m.laz", include_bytes!("../../tests/fixtures/las/autzen.laz")),
+            ];
+            let mut bytes = files[which].1.to_vec();
+            for (at, b) in &edits {
+                let i = at.index(bytes.len());
+                bytes[i] = *b;
+            }
+            if truncate {
+                bytes.truncate(cut.index(bytes.len() + 1));
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join(files[which].0);
+            std::fs::write(&path, &bytes).unwrap();
+            if let Ok(f) = read_file(&path) {
+                let f = Arc::new(f);
+                for (id, _) in point_source_ids(&f) {
+                    let _ = scan_cloud(&f, Some(id));
+                }
+            }
+        }
+    }
+
     #[test]
     fn new_strips_read_back_as_scans() {
         let dir = tempfile::tempdir().unwrap();
