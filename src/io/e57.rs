@@ -787,13 +787,25 @@ fn from_cloud(scan: &OutScan<'_>) -> (Vec<Record>, Vec<Vec<RecordValue>>, Vec<St
     let has = |n: &str| scan.cloud.columns.iter().any(|c| c.name == n);
     let rgb = has("red") && has("green") && has("blue");
     for c in &scan.cloud.columns {
-        // E57 needs all three colours; a lone one goes to the extension.
+        let float = matches!(c.data, ColumnData::F32(_) | ColumnData::F64(_));
+        let ours = || RecordName::Unknown {
+            namespace: BELTRAMI_NAMESPACE.into(),
+            name: c.name.clone(),
+        };
+        // E57 needs all three colours, and integers for indices and flags; otherwise the
+        // property goes to the extension.
         let name = match record_name(&c.name) {
-            RecordName::ColorRed | RecordName::ColorGreen | RecordName::ColorBlue if !rgb => {
-                RecordName::Unknown {
-                    namespace: BELTRAMI_NAMESPACE.into(),
-                    name: c.name.clone(),
-                }
+            RecordName::ColorRed | RecordName::ColorGreen | RecordName::ColorBlue if !rgb => ours(),
+            RecordName::RowIndex
+            | RecordName::ColumnIndex
+            | RecordName::ReturnIndex
+            | RecordName::ReturnCount
+            | RecordName::IsIntensityInvalid
+            | RecordName::IsColorInvalid
+            | RecordName::IsTimeStampInvalid
+                if float =>
+            {
+                ours()
             }
             other => other,
         };
@@ -1176,6 +1188,29 @@ mod tests {
             pc.original_guids.as_deref(),
             Some(&[read.scan.pointcloud.guid.clone().unwrap()][..])
         );
+    }
+
+    #[test]
+    fn float_indices_and_lone_colours_go_to_the_extension() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.e57");
+        let mut c = PlyCloud::new(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.5]], ScalarType::F64);
+        for (name, data) in [
+            ("row_index", ColumnData::F32(vec![0.5, 1.5])),
+            ("blue", ColumnData::U8(vec![1, 2])),
+            ("column_index", ColumnData::I32(vec![-1, 7])),
+        ] {
+            c.columns.push(Column {
+                name: name.into(),
+                data,
+            });
+        }
+        write_clouds(&path, &[("s", Pose::identity(), &c)]).unwrap();
+        let (r, _) = read_scan(&path, 0).unwrap();
+        assert_same(&c, &r.cloud);
+        let proto = &r.scan.pointcloud.prototype;
+        assert!(proto.iter().any(|p| p.name == RecordName::ColumnIndex));
+        assert!(!proto.iter().any(|p| p.name == RecordName::RowIndex));
     }
 
     #[test]

@@ -183,6 +183,27 @@ fn cli_denoises_an_e57_without_a_config() {
         assert!(path.exists());
     }
     assert_eq!(bytes(&e57), before, "the input is unchanged");
+    // The same bytes whatever the thread count.
+    for threads in ["1", "2"] {
+        let path = dir.join(format!("threads{threads}.e57"));
+        let o = beltrami(&[
+            "denoise",
+            e57.to_str().unwrap(),
+            "-o",
+            path.to_str().unwrap(),
+            "--sigma",
+            "0.01",
+            "--threads",
+            threads,
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert_eq!(
+            bytes(&path),
+            bytes(&dir.join("out.e57")),
+            "--threads {threads}"
+        );
+    }
     let out = be57::read_all(&dir.join("out.e57")).unwrap();
     assert_eq!(out.len(), 3);
     let merged = read(&dir.join("out.ply"));
