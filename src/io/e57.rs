@@ -1214,6 +1214,93 @@ mod tests {
     }
 
     #[test]
+    fn scaled_integer_coordinates_keep_raw_values_unless_moved() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("si.e57");
+        {
+            let mut w = E57Writer::from_file(&path, "file").unwrap();
+            let mut proto: Vec<Record> = [
+                RecordName::CartesianX,
+                RecordName::CartesianY,
+                RecordName::CartesianZ,
+            ]
+            .map(|name| Record {
+                name,
+                data_type: RecordDataType::ScaledInteger {
+                    min: -100_000,
+                    max: 100_000,
+                    scale: 0.001,
+                    offset: 10.0,
+                },
+            })
+            .to_vec();
+            for name in [
+                RecordName::ColorRed,
+                RecordName::ColorGreen,
+                RecordName::ColorBlue,
+            ] {
+                proto.push(Record {
+                    name,
+                    data_type: RecordDataType::Integer { min: 0, max: 255 },
+                });
+            }
+            let mut pc = w.add_pointcloud("pc", proto).unwrap();
+            for i in 0..30i64 {
+                let mut v: Vec<RecordValue> = [i * 7 - 100, i * 3, -i]
+                    .map(RecordValue::ScaledInteger)
+                    .to_vec();
+                v.extend([i, 2 * i, 255 - i].map(RecordValue::Integer));
+                pc.add_point(v).unwrap();
+            }
+            pc.finalize().unwrap();
+            w.finalize().unwrap();
+        }
+        let (r, pose) = read_scan(&path, 0).unwrap();
+        assert_eq!(r.cloud.position_type, ScalarType::F64);
+        assert_eq!(
+            r.cloud.positions[2],
+            [-86.0 * 0.001 + 10.0, 0.006 + 10.0, -0.002 + 10.0]
+        );
+        let red = r.cloud.columns.iter().find(|c| c.name == "red").unwrap();
+        assert_eq!(red.data, ColumnData::U8((0..30).collect()));
+        let mut moved = r.cloud.positions.clone();
+        moved[5][0] += 0.0104; // 10.4 raw units: 10 after rounding
+        moved[6][1] = 10.0 + 200.0; // past the declared maximum: the maximum widens
+        let out = dir.path().join("out.e57");
+        let (staged, _) = stage_e57(
+            &out,
+            &[OutScan {
+                name: "s",
+                pose: &pose,
+                positions: &moved,
+                cloud: &r.cloud,
+                source: Some(&r.scan),
+            }],
+        )
+        .unwrap();
+        staged.commit().unwrap();
+        let (back, _) = read_scan(&out, 0).unwrap();
+        for (i, (a, b)) in r.scan.values[0]
+            .iter()
+            .zip(&back.scan.values[0])
+            .enumerate()
+        {
+            let want = if i == 5 {
+                RecordValue::ScaledInteger(5 * 7 - 100 + 10)
+            } else {
+                a.clone()
+            };
+            assert_eq!(b, &want, "x of point {i}");
+        }
+        assert_eq!(back.scan.values[1][6], RecordValue::ScaledInteger(200_000));
+        assert!(matches!(
+            back.scan.pointcloud.prototype[1].data_type,
+            RecordDataType::ScaledInteger { max: 200_000, .. }
+        ));
+        assert_eq!(back.scan.values[3..], r.scan.values[3..]);
+    }
+
+    #[test]
     fn scaled_integer_limits_widen_for_moved_points() {
         let mut ty = RecordDataType::ScaledInteger {
             min: 0,
