@@ -111,16 +111,17 @@ fn write_back(normals: &mut [Vector3<f64>], targets: &[(u32, u16)], next: &[Vect
 mod tests {
     use super::*;
 
-    /// Points on two faces of a 90° edge (the planes z = 0 for x ≥ 0 and x = 0 for z ≤ 0,
-    /// 8 rows along y), each point's neighbours all points within `radius`.
-    fn edge(
-        radius: f64,
-    ) -> (
+    /// Points, their true normals, the filter's targets and neighbour lists.
+    type Edge = (
         Vec<[f64; 3]>,
         Vec<Vector3<f64>>,
         Vec<(u32, u16)>,
         NeighborLists,
-    ) {
+    );
+
+    /// Points on two faces of a 90° edge (the planes z = 0 for x ≥ 0 and x = 0 for z ≤ 0,
+    /// 8 rows along y), each point's neighbours all points within `radius`.
+    fn edge(radius: f64) -> Edge {
         let mut points = Vec::new();
         let mut truth = Vec::new();
         for j in 0..8 {
