@@ -33,6 +33,7 @@ params:                           # defaults for every job; a job's own `params`
     threshold: 2.5                # robust: inlier threshold in robust σ (never below σ), 1 to 10
     inliers_only: true            # robust: resample only the inliers (edge-aware)
     crease_angle: 40              # degrees; neighbours whose normal is further off leave the fits (90: none)
+    crease_sharpen: auto          # on | off | auto (on for registered sets, off for one unstructured cloud): a normals pass first, sharpened normals
     crease_filter_rounds: 20      # mode-seeking steps that sharpen the normals the crease test compares (0: none)
     crease_filter_smooth: 5       # then rounds of the same filter over the whole cloud (0: none)
     crease_filter_angle: 20       # degrees; the filter's scale (a normal this far off weighs 1/e)

@@ -94,7 +94,7 @@ against the ground truth, print a markdown table.
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
                     neighbors.{k_min,k_max,radius_sigmas,thin_parts}, grid.{size,window,interpolation,triangulation},
-                    normals.{method,inliers_only,crease_angle,crease_snap,crease_filter_rounds,crease_filter_smooth,crease_filter_angle,subsets,threshold,seed},
+                    normals.{method,inliers_only,crease_angle,crease_snap,crease_sharpen,crease_filter_rounds,crease_filter_smooth,crease_filter_angle,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
                     the first noise level, 1 %; the full product took 46 min here)
@@ -670,6 +670,14 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
                     "on" => beltrami::params::CreaseSnap::On,
                     "off" => beltrami::params::CreaseSnap::Off,
                     "auto" => beltrami::params::CreaseSnap::Auto,
+                    _ => bail!("--set {k}: '{v}' is not on, off or auto"),
+                }
+            }
+            "normals.crease_sharpen" => {
+                p.normals.crease_sharpen = match v.as_str() {
+                    "on" => beltrami::params::CreaseSharpen::On,
+                    "off" => beltrami::params::CreaseSharpen::Off,
+                    "auto" => beltrami::params::CreaseSharpen::Auto,
                     _ => bail!("--set {k}: '{v}' is not on, off or auto"),
                 }
             }

@@ -62,6 +62,22 @@ pub enum CreaseSnap {
     Auto,
 }
 
+/// The sharpened normals of the crease test (`normals.crease_sharpen`,
+/// `flow::face_normals`): a normals-only pass on the input before the first iteration, and
+/// the compared normals filtered after each pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CreaseSharpen {
+    /// Both, wherever the crease test is on.
+    On,
+    /// Neither: the first iteration runs without the test, and it compares the robust
+    /// normals as they are (the method before session 12).
+    Off,
+    /// `on` for registered scan sets, `off` for a single unstructured cloud: there it cost
+    /// the torus at 2 % 12 % and the plate at 1 % 13 % in P2M (`docs/results.md`).
+    Auto,
+}
+
 /// How scattered heights are resampled onto the local grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -224,6 +240,9 @@ pub struct NormalParams {
     /// moved point that lands nearer the other face or past the edge line goes to the
     /// nearest point of the two faces' planes (`flow::crease`). Default `auto`.
     pub crease_snap: CreaseSnap,
+    /// Whether the crease test gets a normals pass before the first iteration and
+    /// sharpened normals ([`CreaseSharpen`]). Default `auto`.
+    pub crease_sharpen: CreaseSharpen,
     /// Steps of each point's mode seeking over its neighbours' robust normals, the first
     /// stage of the filter that sharpens the normals the crease test compares
     /// (`flow::face_normals`): a rounded corner's normals go back to their faces. 0 to
@@ -383,6 +402,7 @@ impl Default for Params {
                 inliers_only: true,
                 crease_angle: 40.0,
                 crease_snap: CreaseSnap::Auto,
+                crease_sharpen: CreaseSharpen::Auto,
                 crease_filter_rounds: 20,
                 crease_filter_smooth: 5,
                 crease_filter_angle: 20.0,

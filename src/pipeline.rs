@@ -30,9 +30,9 @@ use crate::normals::{
     UNSTABLE_PLANARITY,
 };
 use crate::params::{
-    ConsensusHeights, CreaseSnap, DisagreementScale, FusionMode, Interpolation, MoveDirection,
-    NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, Triangulation,
-    UpdateMode,
+    ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode, Interpolation,
+    MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts,
+    Triangulation, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -1005,6 +1005,8 @@ struct Flow {
     crease_cos: Option<f64>,
     /// `normals.crease_snap` resolved for the job.
     crease_snap: bool,
+    /// `normals.crease_sharpen` resolved for the job (false with the crease test off).
+    crease_sharpen: bool,
     /// Per scan its own triangulation (`grid.triangulation: scan`), or empty.
     meshes: Vec<Option<ScanMesh>>,
 }
@@ -1183,6 +1185,12 @@ impl Flow {
                 CreaseSnap::Off => false,
                 CreaseSnap::Auto => !is_unstructured(scans),
             },
+            crease_sharpen: params.normals.crease_angle < 90.0
+                && match params.normals.crease_sharpen {
+                    CreaseSharpen::On => true,
+                    CreaseSharpen::Off => false,
+                    CreaseSharpen::Auto => !is_unstructured(scans),
+                },
             meshes: Vec::new(),
         }
     }
@@ -1229,10 +1237,10 @@ impl Flow {
         // point that is not a target: it never fails the test).
         let mut all_normals: Vec<Vector3<f64>> = vec![Vector3::repeat(f64::NAN); positions.len()];
         let iterations = self.params.flow.iterations;
-        // With the crease test on, a pass of normals only on the input comes first, so that
+        // With the crease test sharpened, a pass of normals only on the input comes first, so that
         // the first iteration too leaves the other face's neighbours out (it rounds the
         // corners otherwise, and later iterations keep them round).
-        let face_pass = usize::from(self.crease_cos.is_some() && iterations > 0);
+        let face_pass = usize::from(self.crease_sharpen && iterations > 0);
         let passes = iterations.max(1) + face_pass;
         let total = (passes * target_points.len()) as u64;
         let done = AtomicU64::new(0);
@@ -1332,7 +1340,7 @@ impl Flow {
             }
             s.mean_abs_delta = sum_delta / s.moved.max(1) as f64;
             s.mean_channels = sum_channels as f64 / results.len().max(1) as f64;
-            if self.crease_cos.is_some() && pass + 1 < passes {
+            if self.crease_sharpen && pass + 1 < passes {
                 face_normals::sharpen(
                     &mut all_normals,
                     target_points,

@@ -31,9 +31,9 @@ use serde_saphyr::{Location, Spanned};
 
 use crate::io::conf::{self, ConfError};
 use crate::params::{
-    ConsensusHeights, CreaseSnap, DisagreementScale, FusionMode, Interpolation, MoveDirection,
-    NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts,
-    Triangulation, UpdateMode,
+    ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode, Interpolation,
+    MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode,
+    ThinParts, Triangulation, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -538,6 +538,7 @@ const NORMAL_KEYS: &[&str] = &[
     "inliers_only",
     "crease_angle",
     "crease_snap",
+    "crease_sharpen",
     "crease_filter_rounds",
     "crease_filter_smooth",
     "crease_filter_angle",
@@ -1213,6 +1214,15 @@ impl Checker {
                     "normals.crease_snap",
                     read_crease_snap,
                     |p, v| p.normals.crease_snap = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "crease_sharpen",
+                    "normals.crease_sharpen",
+                    read_crease_sharpen,
+                    |p, v| p.normals.crease_sharpen = v,
                 );
                 self.param(
                     l,
@@ -2331,6 +2341,18 @@ fn read_crease_snap(cx: &mut Checker, node: &Node, path: &str) -> Option<CreaseS
     )
 }
 
+fn read_crease_sharpen(cx: &mut Checker, node: &Node, path: &str) -> Option<CreaseSharpen> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("on", CreaseSharpen::On),
+            ("off", CreaseSharpen::Off),
+            ("auto", CreaseSharpen::Auto),
+        ],
+    )
+}
+
 fn read_thin_parts(cx: &mut Checker, node: &Node, path: &str) -> Option<ThinParts> {
     cx.read_enum(
         node,
@@ -2810,6 +2832,39 @@ jobs:
         let off = text.replace("crease_snap: true", "crease_snap: off");
         let c = parse_config(&off, &configs_dir().join("test.yaml")).unwrap();
         assert_eq!(c.jobs[0].params.normals.crease_snap, CreaseSnap::Off);
+    }
+
+    /// `normals.crease_sharpen` takes `on`, `off` or `auto`.
+    #[test]
+    fn crease_sharpen_is_on_off_or_auto() {
+        let text = "\
+version: 1
+params:
+  normals: { crease_sharpen: yes }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(
+                &p,
+                3,
+                "params.normals.crease_sharpen",
+                "`on`, `off`, `auto`"
+            ),
+            "{p:#?}"
+        );
+        let on = text.replace("crease_sharpen: yes", "crease_sharpen: on");
+        let c = parse_config(&on, &configs_dir().join("test.yaml")).unwrap();
+        assert_eq!(c.jobs[0].params.normals.crease_sharpen, CreaseSharpen::On);
+        let c = parse_config(
+            &text.replace("  normals: { crease_sharpen: yes }\n", ""),
+            &configs_dir().join("test.yaml"),
+        )
+        .unwrap();
+        assert_eq!(c.jobs[0].params.normals.crease_sharpen, CreaseSharpen::Auto);
     }
 
     /// The crease test's normal filter: rounds 0–100, an angle in (0, 90) degrees.
