@@ -136,9 +136,15 @@ mod tests {
                 truth.push(Vector3::x());
             }
         }
+        let (targets, lists) = within(&points, radius);
+        (points, truth, targets, lists)
+    }
+
+    /// Every point a target, its neighbours all points within `radius` (itself included).
+    fn within(points: &[[f64; 3]], radius: f64) -> (Vec<(u32, u16)>, NeighborLists) {
         let targets: Vec<(u32, u16)> = (0..points.len() as u32).map(|g| (g, 0)).collect();
         let mut lists = NeighborLists::new(1);
-        for p in &points {
+        for p in points {
             let near: Vec<u32> = (0..points.len() as u32)
                 .filter(|&j| {
                     let q = points[j as usize];
@@ -147,7 +153,7 @@ mod tests {
                 .collect();
             lists.push_point([&near[..]]);
         }
-        (points, truth, targets, lists)
+        (targets, lists)
     }
 
     #[test]
@@ -210,17 +216,7 @@ mod tests {
                 normals.push(Vector3::new(a.cos(), a.sin(), 0.0));
             }
         }
-        let targets: Vec<(u32, u16)> = (0..points.len() as u32).map(|g| (g, 0)).collect();
-        let mut lists = NeighborLists::new(1);
-        for p in &points {
-            let near: Vec<u32> = (0..points.len() as u32)
-                .filter(|&j| {
-                    let q = points[j as usize];
-                    (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>() <= 0.09
-                })
-                .collect();
-            lists.push_point([&near[..]]);
-        }
+        let (targets, lists) = within(&points, 0.3);
         let truth = normals.clone();
         let filter = FaceFilter {
             rounds: 20,
