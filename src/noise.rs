@@ -43,6 +43,8 @@
 
 use nalgebra::{Matrix6, Vector3, Vector6};
 
+use serde::Serialize;
+
 use crate::frame::LocalFrame;
 use crate::neighborhood::{IndexError, ScanIndex};
 use crate::normals::CovarianceAccumulator;
@@ -864,6 +866,103 @@ pub fn cloud_sample_residuals(
     })
 }
 
+/// Below this kurtosis of the pooled mid-surface residuals ([`cloud_slab_sigma`]) the
+/// cloud is taken for slabs of two sheets: single sheets of the built-in smooth shapes
+/// read 2.88–3.03 at 0.5–3 % noise, two sheets 2d apart read 3 − 2d⁴/(σ² + d²)², 2.75 at
+/// d = 0.62 σ.
+pub const SLAB_KURTOSIS: f64 = 2.75;
+
+/// Residuals beyond this many MAD scales are left out of [`cloud_slab_sigma`]'s moments
+/// (outliers; a two-sheet mixture 3.5 σ apart lies within 2.1).
+const SLAB_TRIM_SCALES: f64 = 5.0;
+
+/// What the pooled moments of the mid-surface residuals say ([`cloud_slab_sigma`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SlabSigma {
+    /// σ of the two-sheet model `N(±d, σ²)`.
+    pub sigma: f64,
+    /// Half the distance between the sheets, `d`.
+    pub half_gap: f64,
+    /// Kurtosis `m₄ / m₂²` of the residuals (3 for one Gaussian sheet).
+    pub kurtosis: f64,
+    /// Residuals pooled.
+    pub residuals: usize,
+    /// The sheet-plane estimate (or the σ given) it was measured against.
+    pub sheet_plane: f64,
+}
+
+impl SlabSigma {
+    /// Whether the cloud's thin parts are two sheets closer than [`two_sheets`] can split
+    /// (2d < [`CLOUD_SHEET_SEPARATION`] σ): there the sheet plane measures the slab, not
+    /// the noise, and this σ is the better estimate. The sheet plane on such a slab reads
+    /// between a band cut into the noise and the slab's whole spread, so it must lie in
+    /// `[σ / 2, 1.25 √(σ² + d²)]`: structure the quadric misses reads platykurtic too (a
+    /// noiseless cloud of 1,024 points from trimesh: kurtosis 2.63, σ 6.0 against the
+    /// sheet plane's 1e-6).
+    pub fn applies(&self) -> bool {
+        let spread = self.sigma.hypot(self.half_gap);
+        self.kurtosis < SLAB_KURTOSIS
+            && self.sigma > 0.0
+            && 2.0 * self.half_gap < CLOUD_SHEET_SEPARATION * self.sigma
+            && (0.5 * self.sigma..=1.25 * spread).contains(&self.sheet_plane)
+    }
+}
+
+/// σ of an unstructured cloud whose thin parts are slabs too thin to split: each sampled
+/// point's leave-one-out residual about a quadric fitted to all its
+/// [`CLOUD_WIDE_NEIGHBORS`] (the slab's mid-surface), leverage-corrected, and the pooled
+/// moments solved for a mixture of two sheets `N(±d, σ²)`: `m₂ = σ² + d²`,
+/// `m₄ − 3m₂² = −2d⁴`. One Gaussian sheet gives d = 0 and σ² = m₂. Curvature the quadric
+/// misses and creases add tails (kurtosis above 3), so where [`SlabSigma::applies`] fails
+/// the sheet-plane estimate (`sheet_plane`) stands. `None` with fewer than 32 residuals or
+/// none spread.
+pub fn cloud_slab_sigma(
+    index: &ScanIndex,
+    points: &[[f64; 3]],
+    sample: &[usize],
+    sheet_plane: f64,
+) -> Option<SlabSigma> {
+    use rayon::prelude::*;
+    let residuals: Vec<f64> = sample
+        .par_iter()
+        .map_init(ResidualScratch::default, |scratch, &i| {
+            scratch.found.clear();
+            index.nearest(&points[i], CLOUD_WIDE_NEIGHBORS + 1, &mut scratch.found);
+            let mut acc = CovarianceAccumulator::new(Vector3::from(points[i]));
+            for &(j, _) in &scratch.found {
+                acc.add(&Vector3::from(points[j as usize]));
+            }
+            let normal = acc.pca_normal(&Vector3::z())?.normal;
+            let (tangential_sq, _) = found_in_frame(points, i, &normal, scratch);
+            let fit = local_fit(&scratch.xs, &scratch.ys, &scratch.hs, tangential_sq.sqrt())?;
+            Some(-fit.centre / (1.0 + fit.leverage).sqrt())
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .flatten()
+        .collect();
+    let scale = sigma_of(&mut residuals.clone())?;
+    let cut = SLAB_TRIM_SCALES * scale;
+    let kept: Vec<f64> = residuals.into_iter().filter(|r| r.abs() <= cut).collect();
+    if kept.len() < 32 {
+        return None;
+    }
+    let n = kept.len() as f64;
+    let m2 = kept.iter().map(|r| r * r).sum::<f64>() / n;
+    let m4 = kept.iter().map(|r| (r * r).powi(2)).sum::<f64>() / n;
+    if !(m2 > 0.0 && m2.is_finite() && m4.is_finite()) {
+        return None;
+    }
+    let d2 = ((3.0 * m2 * m2 - m4) / 2.0).max(0.0).sqrt().min(m2);
+    Some(SlabSigma {
+        sigma: (m2 - d2).sqrt(),
+        half_gap: d2.sqrt(),
+        kurtosis: m4 / (m2 * m2),
+        residuals: kept.len(),
+        sheet_plane,
+    })
+}
+
 /// Points whose neighbourhoods the calibration reproduces ([`cloud_calibration`]).
 pub const CLOUD_CALIBRATION_SAMPLES: usize = 10_000;
 
@@ -1218,6 +1317,56 @@ mod tests {
                 "{shape}: calibrated σ auto / truth {calibrated} (raw {raw})"
             );
         }
+    }
+
+    /// Noisy samples of `sheets` parallel planes `z = c` over the unit square, isotropic
+    /// noise of `sigma`.
+    fn sheets(centres: &[f64], per_sheet: usize, sigma: f64, seed: u64) -> Vec<[f64; 3]> {
+        let mut rng = Rng::new(seed);
+        let mut pts = Vec::new();
+        for &c in centres {
+            for _ in 0..per_sheet {
+                let (x, y) = (rng.uniform(), rng.uniform());
+                pts.push([
+                    x + sigma * rng.normal(),
+                    y + sigma * rng.normal(),
+                    c + sigma * rng.normal(),
+                ]);
+            }
+        }
+        pts
+    }
+
+    /// A slab of two sheets 2 σ apart is one unimodal spread of 1.4 σ: the sheet plane
+    /// reads the slab, the pooled moments find both the noise and the gap. One sheet
+    /// reads kurtosis 3 and is left to the sheet plane.
+    #[test]
+    fn pooled_moments_find_the_noise_of_a_slab_too_thin_to_split() {
+        let sigma = 0.01;
+        let slab = sheets(&[-sigma, sigma], 5_000, sigma, 7);
+        let index = ScanIndex::build(&slab).unwrap();
+        let sample: Vec<usize> = sample_indices(slab.len(), 20_000).collect();
+        let sheet_plane = cloud_sigma(&slab);
+        assert!(
+            sheet_plane > 1.25 * sigma,
+            "the sheet plane on the slab: {sheet_plane}"
+        );
+        let m = cloud_slab_sigma(&index, &slab, &sample, sheet_plane).unwrap();
+        assert!(m.applies(), "{m:?}");
+        assert!((m.sigma / sigma - 1.0).abs() < 0.1, "{m:?}");
+        assert!((m.half_gap / sigma - 1.0).abs() < 0.2, "{m:?}");
+        // Far off the slab's spread, the sheet plane saw something else.
+        let off = SlabSigma {
+            sheet_plane: 3.0 * m.sigma.hypot(m.half_gap),
+            ..m
+        };
+        assert!(!off.applies());
+
+        let one = sheets(&[0.0], 10_000, sigma, 8);
+        let index = ScanIndex::build(&one).unwrap();
+        let m = cloud_slab_sigma(&index, &one, &sample, cloud_sigma(&one)).unwrap();
+        assert!(!m.applies(), "{m:?}");
+        assert!((m.kurtosis - 3.0).abs() < 0.2, "{m:?}");
     }
 
     /// Exact samples of a plane (no noise) give σ = 0, not a failure.

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use crate::beltrami::{Block, Channel, Metric};
 use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, ScanGeometry};
-use crate::flow::{face_normals, fusion, sheet};
+use crate::flow::{face_normals, fusion, sheet, slab};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::scan_mesh::{self, Projection, ScanMesh};
@@ -196,6 +196,14 @@ pub struct DenoiseReport {
     /// An unstructured cloud's σ `auto`: the factor the simulation found the estimator
     /// low by (`noise::cloud_calibration`, at most 1); σ is the raw estimate divided by it.
     pub sigma_calibration: Option<f64>,
+    /// An unstructured cloud's pooled moments of its mid-surface residuals solved for two
+    /// sheets (`noise::cloud_slab_sigma`; with thin parts separated or σ `auto`). Where
+    /// they say the thin parts are slabs too thin to split (`SlabSigma::applies`), σ
+    /// `auto` is theirs (the calibration is not applied) and the slab step runs.
+    pub sigma_slab: Option<noise::SlabSigma>,
+    /// Points of an unstructured cloud's slabs (`sigma_slab` applies) moved onto the face
+    /// on their side before the flow and held there (`flow::slab`).
+    pub slab_points: usize,
     /// Whether the flow left out the far side of thin parts (`neighbors.thin_parts`
     /// resolved; `IterationStats::thin_part` counts the points).
     pub thin_parts: bool,
@@ -268,6 +276,7 @@ struct Setup {
     registration: Option<RegistrationReport>,
     sigma_per_scan: Vec<Option<f64>>,
     sigma_calibration: Option<f64>,
+    sigma_slab: Option<noise::SlabSigma>,
     sigma_method: Vec<SigmaMethod>,
     line_of_sight: Vec<bool>,
     scales: Scales,
@@ -310,14 +319,31 @@ fn setup(
     go_on(observer)?;
 
     let clock = Instant::now();
-    let (sigma, sigma_per_scan, single_view, sigma_calibration) = match params.noise_sigma {
-        NoiseSigma::Given(s) => (s, vec![None; scans.len()], None, None),
-        NoiseSigma::Auto => {
-            observer.phase("estimating noise");
-            let e = estimate_sigma(scans, &indexes, k_min)?;
-            (e.sigma, e.per_scan, Some(e.single_view), e.calibration)
-        }
-    };
+    let (sigma, sigma_per_scan, single_view, sigma_calibration, sigma_slab) =
+        match params.noise_sigma {
+            NoiseSigma::Given(s) => (s, vec![None; scans.len()], None, None, None),
+            NoiseSigma::Auto => {
+                observer.phase("estimating noise");
+                let e = estimate_sigma(scans, &indexes, k_min)?;
+                (
+                    e.sigma,
+                    e.per_scan,
+                    Some(e.single_view),
+                    e.calibration,
+                    e.slab,
+                )
+            }
+        };
+    // With σ given, an unstructured cloud's thin parts still need the moments' verdict.
+    let sigma_slab = sigma_slab.or_else(|| {
+        (is_unstructured(scans) && separates_thin_parts(scans, params))
+            .then(|| {
+                let sample: Vec<usize> =
+                    noise::sample_indices(scans[0].points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
+                noise::cloud_slab_sigma(&indexes[0], scans[0].points, &sample, sigma)
+            })
+            .flatten()
+    });
     // Noiseless input (a CAD model's exact vertices): σ auto below a millionth of the job's
     // extent (float rounding is 6e-8 of it) is no noise the data can show; the points pass
     // through unchanged, with normals (`DenoiseReport::noiseless`).
@@ -480,6 +506,7 @@ fn setup(
         registration,
         sigma_per_scan,
         sigma_calibration,
+        sigma_slab,
         sigma_method,
         line_of_sight,
         scales,
@@ -560,6 +587,7 @@ pub fn denoise(
         registration,
         sigma_per_scan,
         sigma_calibration,
+        sigma_slab,
         sigma_method,
         line_of_sight,
         scales,
@@ -588,6 +616,7 @@ pub fn denoise(
         &line_of_sight,
         disagreement,
     );
+    flow.slabs = wide.is_some() && sigma_slab.as_ref().is_some_and(slab::shows_faces);
     flow.wide = wide;
     flow.meshes = meshes;
     let run = flow.run(all, &target_points, &lists, observer);
@@ -649,6 +678,8 @@ pub fn denoise(
             line_of_sight,
             unstructured: is_unstructured(scans),
             sigma_calibration,
+            sigma_slab,
+            slab_points: run.slab_points,
             thin_parts: separates_thin_parts(scans, params),
             sigma_method,
             sigma_per_scan,
@@ -782,6 +813,8 @@ struct SigmaEstimate {
     single_view: Vec<bool>,
     /// An unstructured cloud's calibration factor ([`noise::cloud_calibration`]).
     calibration: Option<f64>,
+    /// An unstructured cloud's two-sheet moments ([`noise::cloud_slab_sigma`]).
+    slab: Option<noise::SlabSigma>,
 }
 
 /// σ pooled and per scan, per scan whether it passed the single-view test, and an
@@ -797,6 +830,7 @@ fn estimate_sigma(
     let mut single = Vec::with_capacity(scans.len());
     let unstructured = is_unstructured(scans);
     let mut calibration = None;
+    let mut slab = None;
     for (s, index) in scans.iter().zip(indexes) {
         let sample: Vec<usize> =
             noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
@@ -815,8 +849,16 @@ fn estimate_sigma(
                 Some((mut residuals, common)) => {
                     let estimate = noise::sigma_of(&mut residuals.clone()).unwrap_or(0.0);
                     calibration = noise::cloud_calibration(index, s.points, estimate, common);
+                    let sheet_plane = estimate / calibration.unwrap_or(1.0);
+                    slab = noise::cloud_slab_sigma(index, s.points, &sample, sheet_plane);
+                    // Slabs too thin to split: the sheet plane measured the slab, the
+                    // pooled moments the noise. Rescaled, the residuals keep pooling.
+                    let factor = match slab {
+                        Some(m) if m.applies() && estimate > 0.0 => m.sigma / estimate,
+                        _ => 1.0 / calibration.unwrap_or(1.0),
+                    };
                     for r in &mut residuals {
-                        *r /= calibration.unwrap_or(1.0);
+                        *r *= factor;
                     }
                     residuals
                 }
@@ -840,6 +882,7 @@ fn estimate_sigma(
         per_scan,
         single_view: single,
         calibration,
+        slab,
     })
 }
 
@@ -1009,6 +1052,9 @@ struct Flow {
     crease_sharpen: bool,
     /// Per scan its own triangulation (`grid.triangulation: scan`), or empty.
     meshes: Vec<Option<ScanMesh>>,
+    /// Thin parts too thin to split: points on a slab go to their face once and are held
+    /// ([`Flow::slab_faces`]).
+    slabs: bool,
 }
 
 struct RunResult {
@@ -1021,6 +1067,8 @@ struct RunResult {
     cancelled: bool,
     /// Per target point: the last iteration's channels and status.
     last: Vec<PointState>,
+    /// Points moved onto a slab's face and held ([`Flow::slab_faces`]).
+    slab_points: usize,
 }
 
 /// What happened to one point in one iteration.
@@ -1097,6 +1145,11 @@ struct Scratch {
 }
 
 impl Scratch {
+    /// Four empty buffers for the slab step ([`Flow::slab_faces`]).
+    fn default_buffers() -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+        Default::default()
+    }
+
     fn new(channels: usize, block: &Block) -> Self {
         Scratch {
             xs: Vec::new(),
@@ -1192,6 +1245,7 @@ impl Flow {
                     CreaseSharpen::Auto => !is_unstructured(scans),
                 },
             meshes: Vec::new(),
+            slabs: false,
         }
     }
 
@@ -1247,6 +1301,12 @@ impl Flow {
         let mut stats = Vec::with_capacity(iterations);
         let mut results: Vec<PointResult> = Vec::with_capacity(target_points.len());
         let mut stopped_early = false;
+        let held = if self.slabs && iterations > 0 {
+            self.slab_faces(&mut positions, target_points, &normals)
+        } else {
+            vec![false; target_points.len()]
+        };
+        let slab_points = held.iter().filter(|&&h| h).count();
         for pass in 0..passes {
             let faces_pass = face_pass == 1 && pass == 0;
             let normal_only = iterations == 0 || faces_pass;
@@ -1306,6 +1366,7 @@ impl Flow {
                     stopped_early,
                     cancelled: true,
                     last: Vec::new(),
+                    slab_points,
                 };
             }
             let mut s = IterationStats {
@@ -1327,6 +1388,7 @@ impl Flow {
                 s.scan_triangulated += u64::from(r.scan_triangulated);
                 s.point_triangulated += u64::from(r.point_triangulated);
                 match r.status {
+                    Status::Moved if held[t] => {}
                     Status::Moved => {
                         positions[g] = r.position;
                         s.moved += 1;
@@ -1377,7 +1439,72 @@ impl Flow {
                     status: r.status,
                 })
                 .collect(),
+            slab_points,
         }
+    }
+
+    /// Points on a slab too thin to split ([`slab`]) moved onto the face on their side:
+    /// over the point's wide neighbourhood (the thin-parts list), the PCA plane and a
+    /// quadric fitted to all of it (the slab's mid-surface); where the heights about it
+    /// show a half-gap of [`slab::MIN_HALF_GAP`]..[`slab::MAX_HALF_GAP`] σ, the point goes
+    /// to the face `±d` along that normal. All from the input positions, so the order of
+    /// the points does not matter. Returns which points were moved (and are held).
+    fn slab_faces(
+        &self,
+        positions: &mut [[f64; 3]],
+        target_points: &[(u32, u16)],
+        normals: &[Vector3<f64>],
+    ) -> Vec<bool> {
+        let Some(wide) = self.wide.as_ref() else {
+            return vec![false; target_points.len()];
+        };
+        let cur: &[[f64; 3]] = positions;
+        let moved: Vec<Option<[f64; 3]>> = target_points
+            .par_iter()
+            .enumerate()
+            .map_init(
+                Scratch::default_buffers,
+                |(xs, ys, hs, rs), (t, &(g, _))| {
+                    let g = g as usize;
+                    let p = Vector3::from(cur[g]);
+                    let union = wide.union(t);
+                    let mut acc = CovarianceAccumulator::new(p);
+                    for &j in union {
+                        acc.add(&Vector3::from(cur[j as usize]));
+                    }
+                    let w = acc.pca_normal(&normals[t])?;
+                    let frame = LocalFrame::from_normal(p, w.normal);
+                    xs.clear();
+                    ys.clear();
+                    hs.clear();
+                    let mut reach: f64 = 0.0;
+                    for &j in union.iter().filter(|&&j| j as usize != g) {
+                        let (x, y, h) = frame.to_local(&Vector3::from(cur[j as usize]));
+                        xs.push(x);
+                        ys.push(y);
+                        hs.push(h);
+                        reach = reach.max(x.hypot(y));
+                    }
+                    let fit = noise::local_fit(xs, ys, hs, reach)?;
+                    rs.clear();
+                    rs.extend((0..xs.len()).map(|k| hs[k] - fit.height(xs[k], ys[k])));
+                    let d = slab::half_gap(rs, 6, self.sigma)?;
+                    let height = fit.centre + slab::face_offset(-fit.centre, d);
+                    Some((p + height * w.normal).into())
+                },
+            )
+            .collect();
+        moved
+            .into_iter()
+            .zip(target_points)
+            .map(|(m, &(g, _))| match m {
+                Some(q) => {
+                    positions[g as usize] = q;
+                    true
+                }
+                None => false,
+            })
+            .collect()
     }
 
     /// A scan's centre height from its guarded quadric fit (`quadric::centre_height`),

@@ -205,6 +205,14 @@ impl RunReport {
                             s,
                             "  unstructured cloud (one scan, no plausible sensor position): {}moves along the normals",
                             match (d.sigma_estimated, d.sigma_calibration) {
+                                (true, _) if d.sigma_slab.is_some_and(|m| m.applies()) => {
+                                    let m = d.sigma_slab.expect("checked");
+                                    format!(
+                                        "σ from 3D neighbourhoods (thin slabs: two sheets {:.2} σ apart, kurtosis {:.2}), ",
+                                        2.0 * m.half_gap / m.sigma,
+                                        m.kurtosis
+                                    )
+                                }
                                 (true, Some(f)) if f < 1.0 => format!(
                                     "σ from 3D neighbourhoods (× {:.3} for the estimator's bias, measured by simulation), ",
                                     1.0 / f
@@ -219,6 +227,13 @@ impl RunReport {
                             s,
                             "  thin parts: the far side left out at {} points (last iteration)",
                             d.iterations.last().map_or(0, |l| l.thin_part)
+                        );
+                    }
+                    if d.slab_points > 0 {
+                        let _ = writeln!(
+                            s,
+                            "  slabs too thin to split: {} points moved onto the face on their side and held",
+                            d.slab_points
                         );
                     }
                     if d.noiseless {

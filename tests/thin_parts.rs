@@ -109,27 +109,89 @@ fn without_thin_parts_separated_the_tube_walls_draw_together() {
     assert!(after < 0.85 * before, "wall {before} → {after}");
 }
 
+/// Mean distance of the points away from the rims to the nearer of the tube's two walls
+/// (outer radius 0.6, inner 0.56).
+fn wall_distance(cloud: &UnstructuredCloud, points: &[[f64; 3]]) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (c, p) in cloud.clean.iter().zip(points) {
+        if c[1].abs() > 0.7 {
+            continue;
+        }
+        let r = p[0].hypot(p[2]);
+        sum += (r - 0.6).abs().min((r - 0.56).abs());
+        n += 1;
+    }
+    sum / n as f64
+}
+
+#[test]
+fn a_tube_wall_2_sigma_thick_goes_to_its_faces_not_to_its_middle() {
+    // At 2 % the wall is 2 σ: one unimodal slab. Drawn into one sheet at its middle (the
+    // flow without the slab step) every point ends σ off both faces, further than the
+    // noisy input's 0.6 σ.
+    let cloud = noisy_cloud("tube", 10_000, 0.02, 3).unwrap();
+    let before = wall_distance(&cloud, &cloud.points);
+    let (out, report) = run(&cloud.points, NoiseSigma::Auto);
+    let after = wall_distance(&cloud, &out);
+    eprintln!(
+        "slab points {} of {}, distance to the walls {before:.5} → {after:.5}",
+        report.slab_points,
+        out.len()
+    );
+    assert!(report.sigma_slab.is_some_and(|m| m.applies()));
+    // Measured (seed 3): 4,769 slab points, 0.0131 → 0.0091; without the step 0.0165.
+    assert!(report.slab_points > out.len() / 3, "{}", report.slab_points);
+    assert!(after < 0.8 * before, "{before} → {after}");
+    let (middle, _) = run_with(
+        &cloud.points,
+        NoiseSigma::Auto,
+        ThinParts::Off,
+        Params::default().normals.crease_angle,
+    );
+    let middle = wall_distance(&cloud, &middle);
+    eprintln!("without the slab step {before:.5} → {middle:.5}");
+    assert!(middle > before, "without the slab step {before} → {middle}");
+}
+
+/// σ `auto` only (no iterations) of one unstructured cloud.
+fn sigma_auto(points: &[[f64; 3]]) -> DenoiseReport {
+    let params = Params {
+        noise_sigma: NoiseSigma::Auto,
+        flow: beltrami::params::FlowParams {
+            iterations: 0,
+            ..Params::default().flow
+        },
+        ..Params::default()
+    };
+    let scan = ScanInput {
+        name: "cloud",
+        points,
+        sensor: [0.0; 3],
+        rotation: IDENTITY_ROTATION,
+        weight: None,
+        sigma: None,
+    };
+    denoise(&[scan], &[0], &params, &Silent).unwrap().report
+}
+
+#[test]
+fn sigma_auto_on_the_tube_at_2_percent_sees_two_sheets_in_one_slab() {
+    // The wall is 2 σ: one unimodal slab, 1.6 × σ by the sheet planes (session 10).
+    let cloud = noisy_cloud("tube", 10_000, 0.02, 3).unwrap();
+    let report = sigma_auto(&cloud.points);
+    let ratio = report.sigma / cloud.sigma_abs;
+    let slab = report.sigma_slab.expect("pooled moments measured");
+    assert!(slab.applies(), "{slab:?}");
+    assert!((ratio - 1.0).abs() <= 0.15, "σ auto ÷ true {ratio}");
+    let gap = 2.0 * slab.half_gap / 0.04;
+    assert!((0.75..=1.25).contains(&gap), "gap ÷ wall {gap}");
+}
+
 #[test]
 fn sigma_auto_on_a_noisy_sphere_is_within_15_percent() {
     for (fraction, seed) in [(0.005, 1), (0.01, 2), (0.02, 3)] {
         let cloud = noisy_cloud("sphere", 10_000, fraction, seed).unwrap();
-        let params = Params {
-            noise_sigma: NoiseSigma::Auto,
-            flow: beltrami::params::FlowParams {
-                iterations: 0,
-                ..Params::default().flow
-            },
-            ..Params::default()
-        };
-        let scan = ScanInput {
-            name: "sphere",
-            points: &cloud.points,
-            sensor: [0.0; 3],
-            rotation: IDENTITY_ROTATION,
-            weight: None,
-            sigma: None,
-        };
-        let report = denoise(&[scan], &[0], &params, &Silent).unwrap().report;
+        let report = sigma_auto(&cloud.points);
         let ratio = report.sigma / cloud.sigma_abs;
         assert!(
             (ratio - 1.0).abs() <= 0.15,

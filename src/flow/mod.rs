@@ -6,3 +6,4 @@ pub mod face_normals;
 pub mod fusion;
 pub mod registration;
 pub mod sheet;
+pub mod slab;
