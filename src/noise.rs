@@ -876,6 +876,11 @@ pub const SLAB_KURTOSIS: f64 = 2.75;
 /// (outliers; a two-sheet mixture 3.5 σ apart lies within 2.1).
 const SLAB_TRIM_SCALES: f64 = 5.0;
 
+/// Most the moments may raise σ above the sheet-plane estimate ([`SlabSigma::applies`]):
+/// on a slab the sheet plane reads low only where its band cuts into the noise (chair and
+/// plate at 3 %: 1.19 ×, 1.05 ×).
+const SLAB_RAISE: f64 = 1.3;
+
 /// What the pooled moments of the mid-surface residuals say ([`cloud_slab_sigma`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SlabSigma {
@@ -904,7 +909,7 @@ impl SlabSigma {
         self.kurtosis < SLAB_KURTOSIS
             && self.sigma > 0.0
             && 2.0 * self.half_gap < CLOUD_SHEET_SEPARATION * self.sigma
-            && (0.5 * self.sigma..=1.25 * spread).contains(&self.sheet_plane)
+            && (self.sigma / SLAB_RAISE..=1.25 * spread).contains(&self.sheet_plane)
     }
 }
 

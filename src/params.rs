@@ -30,6 +30,12 @@ pub struct NeighborParams {
     /// Whether a point's fits and resampling leave out the far side of a thin part
     /// (`flow::sheet`). Default `auto`.
     pub thin_parts: ThinParts,
+    /// With thin parts separated, whether a single unstructured cloud's slabs too thin to
+    /// split (2–3.5 σ thick) go onto their faces before the flow (`flow::slab`). Default
+    /// `false`: on the built-in thin shapes at 2 % it is the difference between worse and
+    /// better than the noisy input, but on independently made CAD parts it cost P2M more
+    /// often than it gained (`docs/algorithm.md`, "Slabs too thin to split").
+    pub slabs: bool,
 }
 
 /// Neighbours on the far side of a thin part (a wall, a plate thinner than 2R).
@@ -375,6 +381,7 @@ impl Default for Params {
                 k_max: 96,
                 radius_sigmas: 5.0,
                 thin_parts: ThinParts::Auto,
+                slabs: false,
             },
             grid: GridParams {
                 size: 21,

@@ -616,7 +616,9 @@ pub fn denoise(
         &line_of_sight,
         disagreement,
     );
-    flow.slabs = wide.is_some() && sigma_slab.as_ref().is_some_and(slab::shows_faces);
+    flow.slabs = params.neighbors.slabs
+        && wide.is_some()
+        && sigma_slab.as_ref().is_some_and(slab::shows_faces);
     flow.wide = wide;
     flow.meshes = meshes;
     let run = flow.run(all, &target_points, &lists, observer);

@@ -127,11 +127,29 @@ fn wall_distance(cloud: &UnstructuredCloud, points: &[[f64; 3]]) -> f64 {
 #[test]
 fn a_tube_wall_2_sigma_thick_goes_to_its_faces_not_to_its_middle() {
     // At 2 % the wall is 2 σ: one unimodal slab. Drawn into one sheet at its middle (the
-    // flow without the slab step) every point ends σ off both faces, further than the
-    // noisy input's 0.6 σ.
+    // flow without the slab step, the default) every point ends σ off both faces, further
+    // than the noisy input's 0.6 σ. With `neighbors.slabs: true` the points go to the
+    // faces.
     let cloud = noisy_cloud("tube", 10_000, 0.02, 3).unwrap();
     let before = wall_distance(&cloud, &cloud.points);
-    let (out, report) = run(&cloud.points, NoiseSigma::Auto);
+    let mut params = Params {
+        noise_sigma: NoiseSigma::Auto,
+        ..Params::default()
+    };
+    params.neighbors.slabs = true;
+    let scan = ScanInput {
+        name: "cloud",
+        points: &cloud.points,
+        sensor: [0.0; 3],
+        rotation: IDENTITY_ROTATION,
+        weight: None,
+        sigma: None,
+    };
+    let outcome = denoise(&[scan], &[0], &params, &Silent).unwrap();
+    let (out, report): (Vec<[f64; 3]>, _) = (
+        outcome.positions.into_iter().flatten().collect(),
+        outcome.report,
+    );
     let after = wall_distance(&cloud, &out);
     eprintln!(
         "slab points {} of {}, distance to the walls {before:.5} → {after:.5}",
@@ -142,12 +160,9 @@ fn a_tube_wall_2_sigma_thick_goes_to_its_faces_not_to_its_middle() {
     // Measured (seed 3): 4,769 slab points, 0.0131 → 0.0091; without the step 0.0165.
     assert!(report.slab_points > out.len() / 3, "{}", report.slab_points);
     assert!(after < 0.8 * before, "{before} → {after}");
-    let (middle, _) = run_with(
-        &cloud.points,
-        NoiseSigma::Auto,
-        ThinParts::Off,
-        Params::default().normals.crease_angle,
-    );
+    // The default (`neighbors.slabs: false`) draws the slab to its middle.
+    let (middle, default) = run(&cloud.points, NoiseSigma::Auto);
+    assert_eq!(default.slab_points, 0);
     let middle = wall_distance(&cloud, &middle);
     eprintln!("without the slab step {before:.5} → {middle:.5}");
     assert!(middle > before, "without the slab step {before} → {middle}");

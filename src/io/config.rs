@@ -516,7 +516,7 @@ const PARAM_KEYS: &[&str] = &[
     "registration",
 ];
 const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff", "incidence"];
-const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas", "thin_parts"];
+const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas", "thin_parts", "slabs"];
 const GRID_KEYS: &[&str] = &["size", "window", "interpolation", "triangulation"];
 const FLOW_KEYS: &[&str] = &[
     "beta",
@@ -1013,6 +1013,15 @@ impl Checker {
                     "neighbors.thin_parts",
                     read_thin_parts,
                     |p, v| p.neighbors.thin_parts = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "slabs",
+                    "neighbors.slabs",
+                    Checker::read_bool,
+                    |p, v| p.neighbors.slabs = v,
                 );
             }
         }
@@ -2835,6 +2844,33 @@ jobs:
     }
 
     /// `normals.crease_sharpen` takes `on`, `off` or `auto`.
+    #[test]
+    fn neighbors_slabs_is_a_boolean_off_by_default() {
+        let text = "\
+version: 1
+params:
+  neighbors: { slabs: maybe }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(&p, 3, "params.neighbors.slabs", "`true` or `false`"),
+            "{p:#?}"
+        );
+        let on = text.replace("slabs: maybe", "slabs: true");
+        let c = parse_config(&on, &configs_dir().join("test.yaml")).unwrap();
+        assert!(c.jobs[0].params.neighbors.slabs);
+        let c = parse_config(
+            &text.replace("  neighbors: { slabs: maybe }\n", ""),
+            &configs_dir().join("test.yaml"),
+        )
+        .unwrap();
+        assert!(!c.jobs[0].params.neighbors.slabs);
+    }
+
     #[test]
     fn crease_sharpen_is_on_off_or_auto() {
         let text = "\
