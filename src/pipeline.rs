@@ -197,7 +197,7 @@ pub struct DenoiseReport {
     /// low by (`noise::cloud_calibration`, at most 1); σ is the raw estimate divided by it.
     pub sigma_calibration: Option<f64>,
     /// An unstructured cloud's pooled moments of its mid-surface residuals solved for two
-    /// sheets (`noise::cloud_slab_sigma`; with thin parts separated or σ `auto`). Where
+    /// sheets (`noise::cloud_slab_sigma`; with σ `auto`, or with the slab step on). Where
     /// they say the thin parts are slabs too thin to split (`SlabSigma::applies`), σ
     /// `auto` is theirs (the calibration is not applied) and the slab step runs.
     pub sigma_slab: Option<noise::SlabSigma>,
@@ -334,9 +334,9 @@ fn setup(
                 )
             }
         };
-    // With σ given, an unstructured cloud's thin parts still need the moments' verdict.
+    // With σ given, the slab step still needs the moments' verdict.
     let sigma_slab = sigma_slab.or_else(|| {
-        (is_unstructured(scans) && separates_thin_parts(scans, params))
+        (params.neighbors.slabs && is_unstructured(scans) && separates_thin_parts(scans, params))
             .then(|| {
                 let sample: Vec<usize> =
                     noise::sample_indices(scans[0].points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
@@ -1147,11 +1147,6 @@ struct Scratch {
 }
 
 impl Scratch {
-    /// Four empty buffers for the slab step ([`Flow::slab_faces`]).
-    fn default_buffers() -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
-        Default::default()
-    }
-
     fn new(channels: usize, block: &Block) -> Self {
         Scratch {
             xs: Vec::new(),
@@ -1465,7 +1460,7 @@ impl Flow {
             .par_iter()
             .enumerate()
             .map_init(
-                Scratch::default_buffers,
+                <(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>)>::default,
                 |(xs, ys, hs, rs), (t, &(g, _))| {
                     let g = g as usize;
                     let p = Vector3::from(cur[g]);

@@ -27,6 +27,11 @@ fn run_with(
     };
     params.neighbors.thin_parts = thin_parts;
     params.normals.crease_angle = crease_angle;
+    denoise_cloud(points, &params)
+}
+
+/// One cloud as one channel without a sensor, with `params`.
+fn denoise_cloud(points: &[[f64; 3]], params: &Params) -> (Vec<[f64; 3]>, DenoiseReport) {
     let scan = ScanInput {
         name: "cloud",
         points,
@@ -35,7 +40,7 @@ fn run_with(
         weight: None,
         sigma: None,
     };
-    let out = denoise(&[scan], &[0], &params, &Silent).unwrap();
+    let out = denoise(&[scan], &[0], params, &Silent).unwrap();
     (out.positions.into_iter().flatten().collect(), out.report)
 }
 
@@ -137,19 +142,7 @@ fn a_tube_wall_2_sigma_thick_goes_to_its_faces_not_to_its_middle() {
         ..Params::default()
     };
     params.neighbors.slabs = true;
-    let scan = ScanInput {
-        name: "cloud",
-        points: &cloud.points,
-        sensor: [0.0; 3],
-        rotation: IDENTITY_ROTATION,
-        weight: None,
-        sigma: None,
-    };
-    let outcome = denoise(&[scan], &[0], &params, &Silent).unwrap();
-    let (out, report): (Vec<[f64; 3]>, _) = (
-        outcome.positions.into_iter().flatten().collect(),
-        outcome.report,
-    );
+    let (out, report) = denoise_cloud(&cloud.points, &params);
     let after = wall_distance(&cloud, &out);
     eprintln!(
         "slab points {} of {}, distance to the walls {before:.5} → {after:.5}",
@@ -178,15 +171,7 @@ fn sigma_auto(points: &[[f64; 3]]) -> DenoiseReport {
         },
         ..Params::default()
     };
-    let scan = ScanInput {
-        name: "cloud",
-        points,
-        sensor: [0.0; 3],
-        rotation: IDENTITY_ROTATION,
-        weight: None,
-        sigma: None,
-    };
-    denoise(&[scan], &[0], &params, &Silent).unwrap().report
+    denoise_cloud(points, &params).1
 }
 
 #[test]
