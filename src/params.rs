@@ -36,6 +36,22 @@ pub struct NeighborParams {
     /// better than the noisy input, but on independently made CAD parts it cost P2M more
     /// often than it gained (`docs/algorithm.md`, "Slabs too thin to split").
     pub slabs: bool,
+    /// A smaller radius per point where the surface has relief finer than R
+    /// (`flow::scale`). Default `auto`.
+    pub adaptive_radius: AdaptiveRadius,
+}
+
+/// A per-point radius (`neighbors.adaptive_radius`, `flow::scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdaptiveRadius {
+    /// Where the neighbours' normals spread by more than 15°, each iteration a point's fits
+    /// use the largest of 0.5 R … R at which a quadric agrees with the smaller radii's.
+    On,
+    /// Every point's fits use R.
+    Off,
+    /// `on` for registered scan sets, `off` for a single unstructured cloud.
+    Auto,
 }
 
 /// Neighbours on the far side of a thin part (a wall, a plate thinner than 2R).
@@ -382,6 +398,7 @@ impl Default for Params {
                 radius_sigmas: 5.0,
                 thin_parts: ThinParts::Auto,
                 slabs: false,
+                adaptive_radius: AdaptiveRadius::Auto,
             },
             grid: GridParams {
                 size: 21,

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use crate::beltrami::{Block, Channel, Metric};
 use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, ScanGeometry};
-use crate::flow::{face_normals, fusion, sheet, slab};
+use crate::flow::{face_normals, fusion, scale, sheet, slab};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
 use crate::grid::scan_mesh::{self, Projection, ScanMesh};
@@ -30,9 +30,9 @@ use crate::normals::{
     UNSTABLE_PLANARITY,
 };
 use crate::params::{
-    ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode, Interpolation,
-    MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts,
-    Triangulation, UpdateMode,
+    AdaptiveRadius, ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode,
+    Interpolation, MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode,
+    ThinParts, Triangulation, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -133,6 +133,8 @@ pub struct IterationStats {
     pub mean_channels: f64,
     /// Points whose fits left out the far side of a thin part (`neighbors.thin_parts`).
     pub thin_part: usize,
+    /// Points whose fits used a radius below R (`neighbors.adaptive_radius`).
+    pub smaller_radius: usize,
     /// Channels resampled from their scan's own triangles (`grid.triangulation: scan`).
     pub scan_triangulated: u64,
     /// Channels resampled on a triangulation of the point's neighbours (`point`, or the
@@ -1057,6 +1059,8 @@ struct Flow {
     /// Thin parts too thin to split: points on a slab go to their face once and are held
     /// ([`Flow::slab_faces`]).
     slabs: bool,
+    /// `neighbors.adaptive_radius` resolved for the job ([`scale`]).
+    adaptive_radius: bool,
 }
 
 struct RunResult {
@@ -1096,6 +1100,8 @@ struct PointResult {
     channels: u16,
     /// The far side of a thin part was left out.
     thin_part: bool,
+    /// The fits used a radius below R.
+    smaller_radius: bool,
     /// Channels resampled from the scan's triangles, and on a triangulation of their own.
     scan_triangulated: u16,
     point_triangulated: u16,
@@ -1141,6 +1147,8 @@ struct Scratch {
     /// scan's mesh among them.
     mesh_keys: Vec<(u32, u32)>,
     mesh_tris: Vec<[u32; 3]>,
+    /// [`scale::select`]'s scratch.
+    scale: scale::ScaleScratch,
     /// This point's channels resampled from the scan's triangles and on their own.
     scan_triangulated: u16,
     point_triangulated: u16,
@@ -1172,6 +1180,7 @@ impl Scratch {
             rel_index: Vec::new(),
             mesh_keys: Vec::new(),
             mesh_tris: Vec::new(),
+            scale: Default::default(),
             scan_triangulated: 0,
             point_triangulated: 0,
         }
@@ -1243,6 +1252,11 @@ impl Flow {
                 },
             meshes: Vec::new(),
             slabs: false,
+            adaptive_radius: match params.neighbors.adaptive_radius {
+                AdaptiveRadius::On => true,
+                AdaptiveRadius::Off => false,
+                AdaptiveRadius::Auto => !is_unstructured(scans),
+            },
         }
     }
 
@@ -1382,6 +1396,7 @@ impl Flow {
                     s.multi_channel += 1;
                 }
                 s.thin_part += usize::from(r.thin_part);
+                s.smaller_radius += usize::from(r.smaller_radius);
                 s.scan_triangulated += u64::from(r.scan_triangulated);
                 s.point_triangulated += u64::from(r.point_triangulated);
                 match r.status {
@@ -1544,6 +1559,64 @@ impl Flow {
         sheet::drop_far_sheet(&s.xs, &s.ys, &s.sheet_h, self.sigma, &mut s.sheet_keep) > 0
     }
 
+    /// Step 1b (`neighbors.adaptive_radius`): where the neighbours' normals spread
+    /// ([`scale::gated`]), the point's radius by the ICI rule over its kept neighbours
+    /// ([`scale::select`]); those farther in the tangent plane leave `s.keep` (built first
+    /// where `filter` says it is not yet). Whether the radius is below R.
+    fn smaller_radius(
+        &self,
+        cur: &[[f64; 3]],
+        union: &[u32],
+        local: &LocalFrame,
+        filter: bool,
+        neighbour_normals: &[Vector3<f64>],
+        s: &mut Scratch,
+    ) -> bool {
+        if !scale::gated(
+            &local.n,
+            union.iter().map(|&j| &neighbour_normals[j as usize]),
+        ) {
+            return false;
+        }
+        if !filter {
+            s.keep.clear();
+            s.keep.resize(union.len(), true);
+        }
+        s.xs.clear();
+        s.ys.clear();
+        s.hs.clear();
+        for (k, &j) in union.iter().enumerate() {
+            if s.keep[k] {
+                let (x, y, h) = local.to_local(&Vector3::from(cur[j as usize]));
+                s.xs.push(x);
+                s.ys.push(y);
+                s.hs.push(h);
+            }
+        }
+        let f = scale::select(
+            &s.xs,
+            &s.ys,
+            &s.hs,
+            self.radius,
+            self.sigma,
+            scale::KAPPA,
+            &mut s.scale,
+        );
+        if f >= 1.0 {
+            return false;
+        }
+        let r2 = (f * self.radius).powi(2);
+        for (k, &j) in union.iter().enumerate() {
+            if s.keep[k] {
+                let (x, y, _) = local.to_local(&Vector3::from(cur[j as usize]));
+                if x * x + y * y > r2 {
+                    s.keep[k] = false;
+                }
+            }
+        }
+        true
+    }
+
     /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
     /// The steps: [`Self::frame`] (which neighbours count, and the normal),
     /// [`Self::resample`] (every channel's samples onto the grid, and its centre height),
@@ -1573,6 +1646,7 @@ impl Flow {
             status,
             channels,
             thin_part: false,
+            smaller_radius: false,
             scan_triangulated: 0,
             point_triangulated: 0,
         };
@@ -1596,7 +1670,26 @@ impl Flow {
         }
         // 2–5. Local coordinates, resampling, participation, centre heights.
         let local = LocalFrame::from_normal(p, est.normal);
-        self.resample(cur, lists, t, g, own, &local, frame.filter, s);
+        let smaller_radius = self.adaptive_radius
+            && iteration > 0
+            && self.smaller_radius(
+                cur,
+                lists.union(t),
+                &local,
+                frame.filter,
+                neighbour_normals,
+                s,
+            );
+        self.resample(
+            cur,
+            lists,
+            t,
+            g,
+            own,
+            &local,
+            frame.filter || smaller_radius,
+            s,
+        );
         let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
 
         // 6–9. Shared metric over the taking-part channels, Laplace–Beltrami, Eq. 11.
@@ -1650,6 +1743,7 @@ impl Flow {
             status: Status::Moved,
             channels: taking,
             thin_part: frame.sheet_split,
+            smaller_radius,
             scan_triangulated: 0,
             point_triangulated: 0,
         }

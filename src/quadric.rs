@@ -64,20 +64,35 @@ pub fn centre_height_without(
     quadric_fit(xs, ys, hs, scale, Some(skip)).map(|f| f.height)
 }
 
-/// A fitted centre height and its leverage `φ(0)ᵀ(AᵀA)⁻¹φ(0)`.
-struct Fit {
-    height: f64,
-    leverage: f64,
-}
-
-fn quadric_fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> Option<Fit> {
-    if xs.len() < MIN_SAMPLES + usize::from(skip.is_some()) || scale.is_nan() || scale <= 0.0 {
-        return None;
+/// The quadric fit's centre height as a weighted sum of the samples' heights: per sample
+/// `i` its weight `wᵢ = φ(0)ᵀ(AᵀA)⁻¹φᵢ` in `weights`, so that the height is `Σ wᵢ hᵢ` and,
+/// for independent noise σ, its standard error `σ √(Σ wᵢ²)`. `false` (and `weights`
+/// unspecified) where the guards of [`quadric_centre_height`] refuse the samples.
+pub fn centre_weights(xs: &[f64], ys: &[f64], scale: f64, weights: &mut Vec<f64>) -> bool {
+    weights.clear();
+    if xs.len() < MIN_SAMPLES || scale.is_nan() || scale <= 0.0 {
+        return false;
     }
     let inv = 1.0 / scale;
+    let Some(chol) = guarded_cholesky(xs, ys, inv, None) else {
+        return false;
+    };
+    let c = chol.solve(&Vector6::x());
+    weights.extend((0..xs.len()).map(|i| c.dot(&basis(xs[i] * inv, ys[i] * inv))));
+    weights.iter().all(|w| w.is_finite())
+}
+
+/// The normal equations' Cholesky factor of the quadric through the samples (coordinates
+/// times `inv`, sample `skip` left out), or `None` where a quadrant around the origin has
+/// no sample or the system is ill-conditioned.
+fn guarded_cholesky(
+    xs: &[f64],
+    ys: &[f64],
+    inv: f64,
+    skip: Option<usize>,
+) -> Option<nalgebra::Cholesky<f64, nalgebra::U6>> {
     let mut quadrants = [false; 4];
     let mut ata = Matrix6::<f64>::zeros();
-    let mut atb = Vector6::<f64>::zeros();
     for i in 0..xs.len() {
         if Some(i) == skip {
             continue;
@@ -88,7 +103,6 @@ fn quadric_fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usiz
         }
         let phi = basis(x, y);
         ata += phi * phi.transpose();
-        atb += phi * (hs[i] * inv);
     }
     if !quadrants.iter().all(|&q| q) {
         return None;
@@ -101,6 +115,27 @@ fn quadric_fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usiz
     });
     if lo.is_nan() || lo <= MIN_CONDITION * hi {
         return None;
+    }
+    Some(chol)
+}
+
+/// A fitted centre height and its leverage `φ(0)ᵀ(AᵀA)⁻¹φ(0)`.
+struct Fit {
+    height: f64,
+    leverage: f64,
+}
+
+fn quadric_fit(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64, skip: Option<usize>) -> Option<Fit> {
+    if xs.len() < MIN_SAMPLES + usize::from(skip.is_some()) || scale.is_nan() || scale <= 0.0 {
+        return None;
+    }
+    let inv = 1.0 / scale;
+    let chol = guarded_cholesky(xs, ys, inv, skip)?;
+    let mut atb = Vector6::<f64>::zeros();
+    for i in 0..xs.len() {
+        if Some(i) != skip {
+            atb += basis(xs[i] * inv, ys[i] * inv) * (hs[i] * inv);
+        }
     }
     let coef = chol.solve(&atb);
     let height = coef[0] * scale;

@@ -5,5 +5,6 @@ pub mod crease;
 pub mod face_normals;
 pub mod fusion;
 pub mod registration;
+pub mod scale;
 pub mod sheet;
 pub mod slab;

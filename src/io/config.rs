@@ -31,9 +31,9 @@ use serde_saphyr::{Location, Spanned};
 
 use crate::io::conf::{self, ConfError};
 use crate::params::{
-    ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode, Interpolation,
-    MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params, RegistrationMode,
-    ThinParts, Triangulation, UpdateMode,
+    AdaptiveRadius, ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode,
+    Interpolation, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params,
+    RegistrationMode, ThinParts, Triangulation, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -516,7 +516,14 @@ const PARAM_KEYS: &[&str] = &[
     "registration",
 ];
 const FUSION_KEYS: &[&str] = &["mode", "scale", "cutoff", "incidence"];
-const NEIGHBOR_KEYS: &[&str] = &["k_min", "k_max", "radius_sigmas", "thin_parts", "slabs"];
+const NEIGHBOR_KEYS: &[&str] = &[
+    "k_min",
+    "k_max",
+    "radius_sigmas",
+    "thin_parts",
+    "slabs",
+    "adaptive_radius",
+];
 const GRID_KEYS: &[&str] = &["size", "window", "interpolation", "triangulation"];
 const FLOW_KEYS: &[&str] = &[
     "beta",
@@ -1022,6 +1029,15 @@ impl Checker {
                     "neighbors.slabs",
                     Checker::read_bool,
                     |p, v| p.neighbors.slabs = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "adaptive_radius",
+                    "neighbors.adaptive_radius",
+                    read_adaptive_radius,
+                    |p, v| p.neighbors.adaptive_radius = v,
                 );
             }
         }
@@ -2370,6 +2386,18 @@ fn read_thin_parts(cx: &mut Checker, node: &Node, path: &str) -> Option<ThinPart
             ("separate", ThinParts::Separate),
             ("off", ThinParts::Off),
             ("auto", ThinParts::Auto),
+        ],
+    )
+}
+
+fn read_adaptive_radius(cx: &mut Checker, node: &Node, path: &str) -> Option<AdaptiveRadius> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("on", AdaptiveRadius::On),
+            ("off", AdaptiveRadius::Off),
+            ("auto", AdaptiveRadius::Auto),
         ],
     )
 }

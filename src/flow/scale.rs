@@ -1,0 +1,145 @@
+//! A per-point neighbourhood radius (`neighbors.adaptive_radius`): where a surface has
+//! relief finer than R (the folds of a scanned object, the last σ or two before a crease),
+//! a point's fits use the largest of a few radii up to R at which a quadric still agrees
+//! with the quadrics at every smaller radius: the intersection of confidence intervals
+//! (Katkovnik's ICI rule) over nested neighbourhoods.
+//!
+//! Each radius `r` gives a centre height `h_r = Σ wᵢ hᵢ` with standard error
+//! `σ √(Σ wᵢ²)` for the input noise σ; the interval `h_r ± κ · that` must meet all the
+//! smaller radii's. With the flow's iterations the points' noise falls well below σ while
+//! a quadric's bias on relief finer than its radius stays, so a small κ ([`KAPPA`]) tests
+//! the bias left. The rule runs only where the neighbours' normals spread by more than
+//! [`GATE_DEGREES`] from the point's ([`gated`]): on smooth shapes the rule alone, at this
+//! κ, shrank radii from noise and cost RMS (torus, 5 views, 1 %: 0.147 → 0.171 ÷ noisy).
+
+use crate::quadric;
+use nalgebra::Vector3;
+
+/// Candidate radii, as fractions of R, smallest first. The smallest keeps the centre
+/// stencil of the grid (`window` + 2 nodes, 0.5 R at the default grid) inside the fit; a
+/// smaller floor (0.4 R, 0.3 R) measured worse on the bunny mesh (`docs/algorithm.md`).
+pub const RADII: [f64; 6] = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
+
+/// The intervals' half-width in standard errors of the input noise.
+pub const KAPPA: f64 = 0.05;
+
+/// The rule runs at a point where a neighbour's normal (last pass) is more than this many
+/// degrees from the point's.
+pub const GATE_DEGREES: f64 = 15.0;
+
+/// Whether the rule runs at a point with `normal`, given its neighbours' normals (NaN
+/// where unknown; a NaN never opens the gate).
+pub fn gated<'a>(
+    normal: &Vector3<f64>,
+    mut neighbours: impl Iterator<Item = &'a Vector3<f64>>,
+) -> bool {
+    let min_cos = GATE_DEGREES.to_radians().cos();
+    neighbours.any(|n| n.dot(normal).abs() < min_cos)
+}
+
+/// Scratch for [`select`].
+#[derive(Debug, Default)]
+pub struct ScaleScratch {
+    /// (ρ², x, y, h) per sample, sorted by ρ².
+    order: Vec<(f64, f64, f64, f64)>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    weights: Vec<f64>,
+}
+
+/// The ICI rule at one point: the chosen radius as a fraction of R (one of [`RADII`]; 1
+/// where no smaller radius has a fit). `xs`, `ys`, `hs`: the neighbours in the point's
+/// local frame; `noise`: the input's height noise σ (world units); `kappa`: the half-width
+/// in standard errors.
+pub fn select(
+    xs: &[f64],
+    ys: &[f64],
+    hs: &[f64],
+    radius: f64,
+    noise: f64,
+    kappa: f64,
+    s: &mut ScaleScratch,
+) -> f64 {
+    s.order.clear();
+    s.order
+        .extend((0..xs.len()).map(|i| (xs[i] * xs[i] + ys[i] * ys[i], xs[i], ys[i], hs[i])));
+    s.order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    s.xs.clear();
+    s.ys.clear();
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    let mut chosen = None;
+    for &f in &RADII {
+        let r2 = (f * radius) * (f * radius);
+        while s.xs.len() < s.order.len() && s.order[s.xs.len()].0 <= r2 {
+            let o = s.order[s.xs.len()];
+            s.xs.push(o.1);
+            s.ys.push(o.2);
+        }
+        if !quadric::centre_weights(&s.xs, &s.ys, radius, &mut s.weights) {
+            continue;
+        }
+        let h: f64 = s.weights.iter().zip(&s.order).map(|(w, o)| w * o.3).sum();
+        let e = kappa * noise * s.weights.iter().map(|w| w * w).sum::<f64>().sqrt();
+        lo = lo.max(h - e);
+        hi = hi.min(h + e);
+        if lo > hi {
+            break;
+        }
+        chosen = Some(f);
+    }
+    chosen.unwrap_or(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A disc of samples on a jittered grid, heights from `f`.
+    fn disc(radius: f64, f: impl Fn(f64, f64) -> f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let (mut xs, mut ys, mut hs) = (vec![], vec![], vec![]);
+        let n = 12;
+        for i in -n..=n {
+            for j in -n..=n {
+                let x = radius * (i as f64 + 0.31 * ((j * 7 + i * 3) % 5) as f64 / 5.0) / n as f64;
+                let y = radius * (j as f64 + 0.27 * ((i * 5 + j) % 7) as f64 / 7.0) / n as f64;
+                if x * x + y * y <= radius * radius {
+                    xs.push(x);
+                    ys.push(y);
+                    hs.push(f(x, y));
+                }
+            }
+        }
+        (xs, ys, hs)
+    }
+
+    #[test]
+    fn a_quadric_surface_keeps_the_whole_radius() {
+        let (xs, ys, hs) = disc(1.0, |x, y| 0.3 * x * x - 0.2 * x * y + 0.1 * y + 0.05);
+        let mut s = ScaleScratch::default();
+        assert_eq!(select(&xs, &ys, &hs, 1.0, 0.01, KAPPA, &mut s), 1.0);
+    }
+
+    #[test]
+    fn relief_finer_than_the_radius_shrinks_it() {
+        // A bump of width 0.3 R at the centre on a plane: the larger fits flatten it.
+        let (xs, ys, hs) = disc(1.0, |x, y| {
+            0.05 * (-(x * x + y * y) / (2.0 * 0.15f64.powi(2))).exp()
+        });
+        let mut s = ScaleScratch::default();
+        let f = select(&xs, &ys, &hs, 1.0, 0.01, KAPPA, &mut s);
+        assert!(f < 1.0, "radius {f}");
+        // With intervals far wider than the bump (κ σ ≫ its height) R stands.
+        assert_eq!(select(&xs, &ys, &hs, 1.0, 10.0, 2.0, &mut s), 1.0);
+    }
+
+    #[test]
+    fn the_gate_opens_on_a_spread_of_normals_only() {
+        let n = Vector3::z();
+        let near = Vector3::new(0.1, 0.0, 1.0).normalize(); // 5.7°
+        let far = Vector3::new(0.4, 0.0, 1.0).normalize(); // 21.8°
+        let unknown = Vector3::repeat(f64::NAN);
+        assert!(!gated(&n, [near, unknown].iter()));
+        assert!(gated(&n, [near, far].iter()));
+        assert!(gated(&n, [-far].iter()), "orientation does not matter");
+    }
+}
