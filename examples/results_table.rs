@@ -30,8 +30,8 @@ use beltrami::mesh::{Mesh, MeshIndex};
 use beltrami::neighborhood::ScanIndex;
 use beltrami::normals::CovarianceAccumulator;
 use beltrami::params::{
-    ConsensusHeights, FusionMode, Interpolation, MoveDirection, NoiseSigma, NormalMethod,
-    OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
+    AdaptiveRadius, ConsensusHeights, FusionMode, Interpolation, MoveDirection, NoiseSigma,
+    NormalMethod, OwnHeight, Params, RegistrationMode, ThinParts, UpdateMode,
 };
 use beltrami::pipeline::{denoise, DenoiseReport, ScanInput, Silent, IDENTITY_ROTATION};
 use beltrami::synth::{generate, Sigma, SynthSet, SynthSpec, Views, MAX_RAYS_PER_SIDE};
@@ -93,7 +93,7 @@ against the ground truth, print a markdown table.
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
-                    neighbors.{k_min,k_max,radius_sigmas,thin_parts,slabs}, grid.{size,window,interpolation,triangulation},
+                    neighbors.{k_min,k_max,radius_sigmas,thin_parts,slabs,adaptive_radius}, grid.{size,window,interpolation,triangulation},
                     normals.{method,inliers_only,crease_angle,crease_snap,crease_sharpen,crease_filter_rounds,crease_filter_smooth,crease_filter_angle,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
@@ -697,6 +697,14 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             "fusion.cutoff" => p.fusion.cutoff = parse_num(k, v)?,
             "fusion.incidence" => p.fusion.incidence = parse_bool(k, v)?,
             "neighbors.slabs" => p.neighbors.slabs = parse_bool(k, v)?,
+            "neighbors.adaptive_radius" => {
+                p.neighbors.adaptive_radius = match v.as_str() {
+                    "on" => AdaptiveRadius::On,
+                    "off" => AdaptiveRadius::Off,
+                    "auto" => AdaptiveRadius::Auto,
+                    _ => bail!("--set {k}: '{v}' is not on, off or auto"),
+                }
+            }
             "registration" => p.registration = parse_registration(k, v)?,
             _ => bail!("--set: unknown key '{k}' (see --help for the keys)"),
         }
