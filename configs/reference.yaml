@@ -11,6 +11,7 @@ params:                           # defaults for every job; a job's own `params`
     radius_sigmas: 5.0            # R = max(radius_sigmas · σ, r_kmin) (Eq. 8), > 0
     thin_parts: auto              # separate | off | auto: leave out the far side of a thin wall (auto: single unstructured clouds)
     slabs: false                  # true: a single cloud's walls 2–3.5 σ thick go onto their faces first (docs/algorithm.md)
+    adaptive_radius: auto         # on | off | auto: smaller fits (0.5 R … R, never below r_kmin) where the surface has relief finer than R (auto: registered sets)
   grid:
     size: 21                      # nodes per side M of the local height-map grid over [−R, R], odd, 5 to 201
     window: 7                     # patch window W = 2w + 1 (Eq. 1), odd, ≤ size − 4

@@ -1030,6 +1030,8 @@ struct Flow {
     /// Node spacing `s = 2R / (M − 1)`, world units.
     spacing: f64,
     radius: f64,
+    /// `r_kmin`: the adaptive radius's floor (Eq. 8's).
+    r_kmin: f64,
     sigma: f64,
     /// Largest |H_c| a quadric fit may give: 3σ (`fusion.mode: guarded`) or R (`robust`,
     /// which weighs the heights against each other instead).
@@ -1207,6 +1209,7 @@ impl Flow {
             read: Block::new(params.grid.half_window()).read_mask(),
             spacing,
             radius,
+            r_kmin: scales.r_kmin,
             sigma,
             height_limit: if robust { radius } else { 3.0 * sigma },
             fusion_scale: if robust { sigma.max(disagreement) } else { 0.0 },
@@ -1598,8 +1601,8 @@ impl Flow {
             &s.ys,
             &s.hs,
             self.radius,
-            self.sigma,
-            scale::KAPPA,
+            self.r_kmin,
+            scale::KAPPA * self.sigma,
             &mut s.scale,
         );
         if f >= 1.0 {
@@ -2521,6 +2524,104 @@ mod tests {
             contrast[0],
             contrast[1]
         );
+    }
+
+    /// Two scans of ridges finer than R (wavelength 3 R, slopes up to 40°): with the
+    /// adaptive radius they keep more of their height. Where R is the sample floor `r_kmin`
+    /// (sparser scans of the same ridges) and on a noisy plane, whose normals never spread
+    /// by 15°, it changes nothing at all.
+    #[test]
+    fn adaptive_radius_keeps_relief_finer_than_r_and_leaves_a_plane_alone() {
+        let (lambda, sigma) = (0.03, 0.002);
+        let wave = |x: f64| (std::f64::consts::TAU * x / lambda).cos();
+        // 60 × 60 samples, spacing `h`, of `amp · wave(x)` with depth noise σ.
+        let scan = |seed: u64, amp: f64, h: f64| {
+            let mut rng = Rng::new(seed);
+            let mut v = Vec::new();
+            for i in 0..60 {
+                for j in 0..60 {
+                    let (x, y) = (
+                        (i as f64 + 0.5 * (rng.uniform() - 0.5)) * h,
+                        (j as f64 + 0.5 * (rng.uniform() - 0.5)) * h,
+                    );
+                    v.push([x, y, amp * wave(x) + sigma * rng.normal()]);
+                }
+            }
+            v
+        };
+        let run = |pts: &[Vec<[f64; 3]>; 2], mode: AdaptiveRadius| {
+            let mut p = Params::default();
+            p.noise_sigma = NoiseSigma::Given(sigma);
+            p.neighbors.adaptive_radius = mode;
+            p.registration = crate::params::RegistrationMode::Off;
+            let scans: Vec<ScanInput> = pts
+                .iter()
+                .zip([[0.06, 0.06, 1.0], [0.1, 0.06, 1.0]])
+                .map(|(points, sensor)| ScanInput {
+                    name: "s",
+                    points,
+                    sensor,
+                    rotation: IDENTITY_ROTATION,
+                    weight: None,
+                    sigma: None,
+                })
+                .collect();
+            denoise(&scans, &[0, 1], &p, &Silent).unwrap()
+        };
+        let both = |pts: &[Vec<[f64; 3]>; 2]| {
+            (run(pts, AdaptiveRadius::Off), run(pts, AdaptiveRadius::On))
+        };
+        let shrunk = |out: &Outcome| out.report.iterations.last().unwrap().smaller_radius;
+        // Dense: R = 5σ = 0.01, about 2.2 × r_kmin.
+        let amp = 0.004;
+        let (off, on) = both(&[scan(1, amp, 0.002), scan(2, amp, 0.002)]);
+        let rms = |out: &Outcome| {
+            let inner: Vec<f64> = out.positions[0]
+                .iter()
+                .filter(|q| (0.02..0.1).contains(&q[0]) && (0.02..0.1).contains(&q[1]))
+                .map(|q| (q[2] - amp * wave(q[0])).powi(2))
+                .collect();
+            (inner.iter().sum::<f64>() / inner.len() as f64).sqrt()
+        };
+        eprintln!(
+            "ridges: RMS off {:.6}, on {:.6} (σ {sigma}, R {:.4}, r_kmin {:.4}); {} points within less than R",
+            rms(&off),
+            rms(&on),
+            on.report.scales.radius,
+            on.report.scales.r_kmin,
+            shrunk(&on)
+        );
+        assert!(shrunk(&on) > 0);
+        assert!(
+            rms(&on) < 0.8 * rms(&off),
+            "on {} off {}",
+            rms(&on),
+            rms(&off)
+        );
+        // Sparse: R = r_kmin, the floor the radius never goes below.
+        let (off, on) = both(&[scan(1, amp, 0.006), scan(2, amp, 0.006)]);
+        assert_eq!(on.report.scales.radius, on.report.scales.r_kmin);
+        assert_eq!(on.positions, off.positions);
+        let (off, on) = both(&[scan(3, 0.0, 0.002), scan(4, 0.0, 0.002)]);
+        let flat = |out: &Outcome| {
+            let z: Vec<f64> = out.positions[0].iter().map(|q| q[2] * q[2]).collect();
+            (z.iter().sum::<f64>() / z.len() as f64).sqrt()
+        };
+        // Noise as large as the spacing spreads the first iterations' normals past 15° at a
+        // few points; once they are smoothed the gate stays shut.
+        let per_iteration: Vec<usize> = on
+            .report
+            .iterations
+            .iter()
+            .map(|i| i.smaller_radius)
+            .collect();
+        eprintln!(
+            "plane: RMS off {:.6}, on {:.6}; points within less than R per iteration {per_iteration:?}",
+            flat(&off),
+            flat(&on)
+        );
+        assert!(per_iteration[2..].iter().all(|&n| n == 0));
+        assert!(flat(&on) < 1.02 * flat(&off));
     }
 
     #[test]

@@ -229,6 +229,13 @@ impl RunReport {
                             d.iterations.last().map_or(0, |l| l.thin_part)
                         );
                     }
+                    if let Some(last) = d.iterations.last().filter(|l| l.smaller_radius > 0) {
+                        let _ = writeln!(
+                            s,
+                            "  adaptive radius: {} points fitted within less than R (last iteration)",
+                            last.smaller_radius
+                        );
+                    }
                     if d.slab_points > 0 {
                         let _ = writeln!(
                             s,

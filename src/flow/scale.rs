@@ -9,8 +9,11 @@
 //! smaller radii's. With the flow's iterations the points' noise falls well below σ while
 //! a quadric's bias on relief finer than its radius stays, so a small κ ([`KAPPA`]) tests
 //! the bias left. The rule runs only where the neighbours' normals spread by more than
-//! [`GATE_DEGREES`] from the point's ([`gated`]): on smooth shapes the rule alone, at this
-//! κ, shrank radii from noise and cost RMS (torus, 5 views, 1 %: 0.147 → 0.171 ÷ noisy).
+//! [`GATE_DEGREES`] from the point's ([`gated`]), and never below `r_kmin` (Eq. 8's floor:
+//! about `k_min` samples per scan): without the gate, on smooth shapes it shrank radii
+//! from noise (torus, 5 views, 1 %: RMS ÷ noisy 0.147 → 0.171 at κ 0.05); without the
+//! floor, on sparse scans where R is `r_kmin` it left too few samples per scan (ridges
+//! of wavelength 2R: RMS +30 %). `docs/algorithm.md`, "Relief finer than R".
 
 use crate::quadric;
 use nalgebra::Vector3;
@@ -20,8 +23,10 @@ use nalgebra::Vector3;
 /// smaller floor (0.4 R, 0.3 R) measured worse on the bunny mesh (`docs/algorithm.md`).
 pub const RADII: [f64; 6] = [0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
 
-/// The intervals' half-width in standard errors of the input noise.
-pub const KAPPA: f64 = 0.05;
+/// The intervals' half-width in standard errors of the input noise: 0.05 gained more near
+/// the bunny mesh's folds (6 views, near-edge RMS ÷ noisy 0.473 against 0.485) but cost the
+/// torus at 2 % (ring5, 0.140 → 0.145); 0.1 kept less (0.505).
+pub const KAPPA: f64 = 0.07;
 
 /// The rule runs at a point where a neighbour's normal (last pass) is more than this many
 /// degrees from the point's.
@@ -47,17 +52,17 @@ pub struct ScaleScratch {
     weights: Vec<f64>,
 }
 
-/// The ICI rule at one point: the chosen radius as a fraction of R (one of [`RADII`]; 1
-/// where no smaller radius has a fit). `xs`, `ys`, `hs`: the neighbours in the point's
-/// local frame; `noise`: the input's height noise σ (world units); `kappa`: the half-width
-/// in standard errors.
+/// The ICI rule at one point: the chosen radius as a fraction of R (one of [`RADII`] at
+/// or above `floor`; 1 where no smaller radius has a fit). `xs`, `ys`, `hs`: the
+/// neighbours in the point's local frame; `half_width`: κ σ, the intervals' half-width per
+/// unit of `√(Σ wᵢ²)` (world units).
 pub fn select(
     xs: &[f64],
     ys: &[f64],
     hs: &[f64],
     radius: f64,
-    noise: f64,
-    kappa: f64,
+    floor: f64,
+    half_width: f64,
     s: &mut ScaleScratch,
 ) -> f64 {
     s.order.clear();
@@ -68,7 +73,7 @@ pub fn select(
     s.ys.clear();
     let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
     let mut chosen = None;
-    for &f in &RADII {
+    for &f in RADII.iter().filter(|&&f| f * radius >= floor || f == 1.0) {
         let r2 = (f * radius) * (f * radius);
         while s.xs.len() < s.order.len() && s.order[s.xs.len()].0 <= r2 {
             let o = s.order[s.xs.len()];
@@ -79,7 +84,7 @@ pub fn select(
             continue;
         }
         let h: f64 = s.weights.iter().zip(&s.order).map(|(w, o)| w * o.3).sum();
-        let e = kappa * noise * s.weights.iter().map(|w| w * w).sum::<f64>().sqrt();
+        let e = half_width * s.weights.iter().map(|w| w * w).sum::<f64>().sqrt();
         lo = lo.max(h - e);
         hi = hi.min(h + e);
         if lo > hi {
@@ -116,7 +121,7 @@ mod tests {
     fn a_quadric_surface_keeps_the_whole_radius() {
         let (xs, ys, hs) = disc(1.0, |x, y| 0.3 * x * x - 0.2 * x * y + 0.1 * y + 0.05);
         let mut s = ScaleScratch::default();
-        assert_eq!(select(&xs, &ys, &hs, 1.0, 0.01, KAPPA, &mut s), 1.0);
+        assert_eq!(select(&xs, &ys, &hs, 1.0, 0.0, 0.01 * KAPPA, &mut s), 1.0);
     }
 
     #[test]
@@ -126,10 +131,13 @@ mod tests {
             0.05 * (-(x * x + y * y) / (2.0 * 0.15f64.powi(2))).exp()
         });
         let mut s = ScaleScratch::default();
-        let f = select(&xs, &ys, &hs, 1.0, 0.01, KAPPA, &mut s);
+        let f = select(&xs, &ys, &hs, 1.0, 0.0, 0.01 * KAPPA, &mut s);
         assert!(f < 1.0, "radius {f}");
+        // Never below the floor.
+        let g = select(&xs, &ys, &hs, 1.0, 0.75, 0.01 * KAPPA, &mut s);
+        assert!(g >= 0.8, "radius {g} under the floor 0.75");
         // With intervals far wider than the bump (κ σ ≫ its height) R stands.
-        assert_eq!(select(&xs, &ys, &hs, 1.0, 10.0, 2.0, &mut s), 1.0);
+        assert_eq!(select(&xs, &ys, &hs, 1.0, 0.0, 20.0, &mut s), 1.0);
     }
 
     #[test]

@@ -2871,7 +2871,45 @@ jobs:
         assert_eq!(c.jobs[0].params.normals.crease_snap, CreaseSnap::Off);
     }
 
-    /// `normals.crease_sharpen` takes `on`, `off` or `auto`.
+    /// `neighbors.adaptive_radius` takes `on`, `off` or `auto` (the default).
+    #[test]
+    fn adaptive_radius_is_on_off_or_auto() {
+        let text = "\
+version: 1
+params:
+  neighbors: { adaptive_radius: 0.05 }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(
+                &p,
+                3,
+                "params.neighbors.adaptive_radius",
+                "`on`, `off`, `auto`"
+            ),
+            "{p:#?}"
+        );
+        let off = text.replace("adaptive_radius: 0.05", "adaptive_radius: off");
+        let c = parse_config(&off, &configs_dir().join("test.yaml")).unwrap();
+        assert_eq!(
+            c.jobs[0].params.neighbors.adaptive_radius,
+            AdaptiveRadius::Off
+        );
+        let c = parse_config(
+            &text.replace("  neighbors: { adaptive_radius: 0.05 }\n", ""),
+            &configs_dir().join("test.yaml"),
+        )
+        .unwrap();
+        assert_eq!(
+            c.jobs[0].params.neighbors.adaptive_radius,
+            AdaptiveRadius::Auto
+        );
+    }
+
     #[test]
     fn neighbors_slabs_is_a_boolean_off_by_default() {
         let text = "\
