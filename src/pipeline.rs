@@ -1575,10 +1575,12 @@ impl Flow {
         neighbour_normals: &[Vector3<f64>],
         s: &mut Scratch,
     ) -> bool {
-        if !scale::gated(
-            &local.n,
-            union.iter().map(|&j| &neighbour_normals[j as usize]),
-        ) {
+        if !scale::can_shrink(self.radius, self.r_kmin)
+            || !scale::gated(
+                &local.n,
+                union.iter().map(|&j| &neighbour_normals[j as usize]),
+            )
+        {
             return false;
         }
         if !filter {

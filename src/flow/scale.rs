@@ -42,6 +42,11 @@ pub fn gated<'a>(
     neighbours.any(|n| n.dot(normal).abs() < min_cos)
 }
 
+/// Whether any radius below R is at or above `floor` (else [`select`] can only say R).
+pub fn can_shrink(radius: f64, floor: f64) -> bool {
+    RADII.iter().any(|&f| f < 1.0 && f * radius >= floor)
+}
+
 /// Scratch for [`select`].
 #[derive(Debug, Default)]
 pub struct ScaleScratch {
@@ -138,6 +143,14 @@ mod tests {
         assert!(g >= 0.8, "radius {g} under the floor 0.75");
         // With intervals far wider than the bump (κ σ ≫ its height) R stands.
         assert_eq!(select(&xs, &ys, &hs, 1.0, 0.0, 20.0, &mut s), 1.0);
+    }
+
+    #[test]
+    fn no_radius_below_r_where_the_floor_is_r() {
+        assert!(can_shrink(1.0, 0.5));
+        assert!(can_shrink(1.0, 0.9));
+        assert!(!can_shrink(1.0, 0.95));
+        assert!(!can_shrink(1.0, 1.0));
     }
 
     #[test]
