@@ -12,6 +12,7 @@ params:                           # defaults for every job; a job's own `params`
     thin_parts: auto              # separate | off | auto: leave out the far side of a thin wall (auto: single unstructured clouds)
     slabs: false                  # true: a single cloud's walls 2–3.5 σ thick go onto their faces first (docs/algorithm.md)
     adaptive_radius: auto         # on | off | auto: smaller fits (0.5 R … R, never below r_kmin) where the surface has relief finer than R (auto: registered sets)
+    relief_kernel: 0.6            # where the adaptive radius shrinks the fits, samples weigh exp(−(ρ/(0.6 R))²) in the quadric fits; 0: unweighted
   grid:
     size: 21                      # nodes per side M of the local height-map grid over [−R, R], odd, 5 to 201
     window: 7                     # patch window W = 2w + 1 (Eq. 1), odd, ≤ size − 4

@@ -93,7 +93,7 @@ against the ground truth, print a markdown table.
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
                     flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
                     direction},
-                    neighbors.{k_min,k_max,radius_sigmas,thin_parts,slabs,adaptive_radius}, grid.{size,window,interpolation,triangulation},
+                    neighbors.{k_min,k_max,radius_sigmas,thin_parts,slabs,adaptive_radius,relief_kernel}, grid.{size,window,interpolation,triangulation},
                     normals.{method,inliers_only,crease_angle,crease_snap,crease_sharpen,crease_filter_rounds,crease_filter_smooth,crease_filter_angle,subsets,threshold,seed},
                     fusion.{mode,cutoff}, registration
   --all-rows        mis-registration rows at every noise level (default: `small` only at
@@ -697,6 +697,7 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             "fusion.cutoff" => p.fusion.cutoff = parse_num(k, v)?,
             "fusion.incidence" => p.fusion.incidence = parse_bool(k, v)?,
             "neighbors.slabs" => p.neighbors.slabs = parse_bool(k, v)?,
+            "neighbors.relief_kernel" => p.neighbors.relief_kernel = parse_num(k, v)?,
             "neighbors.adaptive_radius" => {
                 p.neighbors.adaptive_radius = match v.as_str() {
                     "on" => AdaptiveRadius::On,

@@ -39,6 +39,11 @@ pub struct NeighborParams {
     /// A smaller radius per point where the surface has relief finer than R
     /// (`flow::scale`). Default `auto`.
     pub adaptive_radius: AdaptiveRadius,
+    /// Where the adaptive radius shrinks a point's fits, each sample's weight in every
+    /// channel's quadric fit is `exp(−(ρ / (relief_kernel · R))²)`, ρ its distance from the
+    /// point in the tangent plane (`quadric::centre_height_weighted`). In [0, 1]; 0 leaves
+    /// the fits unweighted. Default 0.6.
+    pub relief_kernel: f64,
 }
 
 /// A per-point radius (`neighbors.adaptive_radius`, `flow::scale`).
@@ -399,6 +404,7 @@ impl Default for Params {
                 thin_parts: ThinParts::Auto,
                 slabs: false,
                 adaptive_radius: AdaptiveRadius::Auto,
+                relief_kernel: 0.6,
             },
             grid: GridParams {
                 size: 21,
@@ -479,6 +485,12 @@ impl Params {
         }
         if n.k_max > 4096 {
             bad("neighbors.k_max", format!("at most 4096, got {}", n.k_max));
+        }
+        if !(n.relief_kernel.is_finite() && (0.0..=1.0).contains(&n.relief_kernel)) {
+            bad(
+                "neighbors.relief_kernel",
+                format!("in [0, 1] (0: unweighted fits), got {}", n.relief_kernel),
+            );
         }
         if !(n.radius_sigmas.is_finite() && n.radius_sigmas > 0.0) {
             bad(

@@ -1063,6 +1063,9 @@ struct Flow {
     slabs: bool,
     /// `neighbors.adaptive_radius` resolved for the job ([`scale`]).
     adaptive_radius: bool,
+    /// `neighbors.relief_kernel`: the fits' Gaussian width as a fraction of R where the
+    /// adaptive radius shrinks them (0: unweighted).
+    relief_kernel: f64,
 }
 
 struct RunResult {
@@ -1122,6 +1125,7 @@ struct Scratch {
     xs: Vec<f64>,
     ys: Vec<f64>,
     hs: Vec<f64>,
+    ws: Vec<f64>,
     values: Vec<f64>,
     present: Vec<bool>,
     takes_part: Vec<bool>,
@@ -1162,6 +1166,7 @@ impl Scratch {
             xs: Vec::new(),
             ys: Vec::new(),
             hs: Vec::new(),
+            ws: Vec::new(),
             values: vec![0.0; channels * block.len()],
             present: vec![false; channels * block.len()],
             takes_part: vec![false; channels],
@@ -1255,6 +1260,7 @@ impl Flow {
                 },
             meshes: Vec::new(),
             slabs: false,
+            relief_kernel: params.neighbors.relief_kernel,
             adaptive_radius: match params.neighbors.adaptive_radius {
                 AdaptiveRadius::On => true,
                 AdaptiveRadius::Off => false,
@@ -1524,8 +1530,19 @@ impl Flow {
 
     /// A scan's centre height from its guarded quadric fit (`quadric::centre_height`),
     /// refused beyond the height limit (3σ with `guarded` fusion, R with `robust`).
-    fn fitted_height(&self, xs: &[f64], ys: &[f64], hs: &[f64]) -> Option<f64> {
-        quadric::centre_height(xs, ys, hs, self.radius).filter(|h| h.abs() <= self.height_limit)
+    /// With `weights` (the relief kernel's), the weighted fit.
+    fn fitted_height(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        hs: &[f64],
+        weights: Option<&[f64]>,
+    ) -> Option<f64> {
+        match weights {
+            None => quadric::centre_height(xs, ys, hs, self.radius),
+            Some(ws) => quadric::centre_height_weighted(xs, ys, hs, ws, self.radius),
+        }
+        .filter(|h| h.abs() <= self.height_limit)
     }
 
     /// Marks in `s.sheet_keep` the neighbours in `union` on the point's own sheet: the
@@ -1685,6 +1702,7 @@ impl Flow {
                 neighbour_normals,
                 s,
             );
+        let weighted = smaller_radius && self.relief_kernel > 0.0;
         self.resample(
             cur,
             lists,
@@ -1693,6 +1711,7 @@ impl Flow {
             own,
             &local,
             frame.filter || smaller_radius,
+            weighted,
             s,
         );
         let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
@@ -1960,8 +1979,11 @@ impl Flow {
         own: usize,
         local: &LocalFrame,
         filter: bool,
+        weighted: bool,
         s: &mut Scratch,
     ) {
+        // The relief kernel's exponent per squared distance (`neighbors.relief_kernel`).
+        let kernel = -1.0 / (self.relief_kernel * self.radius).powi(2);
         let block = &self.block;
         let nb = block.nb;
         let len = block.len();
@@ -1975,6 +1997,7 @@ impl Flow {
             s.xs.clear();
             s.ys.clear();
             s.hs.clear();
+            s.ws.clear();
             s.mesh_keys.clear();
             let mut bbox = [
                 f64::INFINITY,
@@ -1995,6 +2018,9 @@ impl Flow {
                 s.xs.push(x);
                 s.ys.push(y);
                 s.hs.push(h);
+                if weighted {
+                    s.ws.push((kernel * (x * x + y * y)).exp());
+                }
                 bbox = [
                     bbox[0].min(x),
                     bbox[1].max(x),
@@ -2003,6 +2029,7 @@ impl Flow {
                 ];
             }
             s.count[c] = s.xs.len();
+            let ws = weighted.then_some(&s.ws[..]);
             if s.xs.is_empty() {
                 continue;
             }
@@ -2014,7 +2041,7 @@ impl Flow {
                 && !(bbox[0] <= -h1 && bbox[1] >= h1 && bbox[2] <= -h1 && bbox[3] >= h1)
             {
                 if quadric_heights {
-                    s.height[c] = self.fitted_height(&s.xs, &s.ys, &s.hs);
+                    s.height[c] = self.fitted_height(&s.xs, &s.ys, &s.hs, ws);
                 }
                 continue;
             }
@@ -2089,11 +2116,11 @@ impl Flow {
             s.height[c] = if c == own {
                 // The own scan's fit includes the point itself; refused, the point stands.
                 let fit = (quadric_heights && flow.own_height == OwnHeight::Quadric)
-                    .then(|| self.fitted_height(&s.xs, &s.ys, &s.hs))
+                    .then(|| self.fitted_height(&s.xs, &s.ys, &s.hs, ws))
                     .flatten();
                 Some(fit.unwrap_or(0.0))
             } else if quadric_heights {
-                self.fitted_height(&s.xs, &s.ys, &s.hs)
+                self.fitted_height(&s.xs, &s.ys, &s.hs, ws)
             } else if s.takes_part[c] {
                 Some(values[block.centre()])
             } else {
@@ -2551,10 +2578,11 @@ mod tests {
             }
             v
         };
-        let run = |pts: &[Vec<[f64; 3]>; 2], mode: AdaptiveRadius| {
+        let run_with = |pts: &[Vec<[f64; 3]>; 2], mode: AdaptiveRadius, kernel: f64| {
             let mut p = Params::default();
             p.noise_sigma = NoiseSigma::Given(sigma);
             p.neighbors.adaptive_radius = mode;
+            p.neighbors.relief_kernel = kernel;
             p.registration = crate::params::RegistrationMode::Off;
             let scans: Vec<ScanInput> = pts
                 .iter()
@@ -2570,13 +2598,18 @@ mod tests {
                 .collect();
             denoise(&scans, &[0, 1], &p, &Silent).unwrap()
         };
+        let run = |pts: &[Vec<[f64; 3]>; 2], mode: AdaptiveRadius| {
+            run_with(pts, mode, Params::default().neighbors.relief_kernel)
+        };
         let both = |pts: &[Vec<[f64; 3]>; 2]| {
             (run(pts, AdaptiveRadius::Off), run(pts, AdaptiveRadius::On))
         };
         let shrunk = |out: &Outcome| out.report.iterations.last().unwrap().smaller_radius;
         // Dense: R = 5σ = 0.01, about 2.2 × r_kmin.
         let amp = 0.004;
-        let (off, on) = both(&[scan(1, amp, 0.002), scan(2, amp, 0.002)]);
+        let dense = [scan(1, amp, 0.002), scan(2, amp, 0.002)];
+        let (off, on) = both(&dense);
+        let unweighted = run_with(&dense, AdaptiveRadius::On, 0.0);
         let rms = |out: &Outcome| {
             let inner: Vec<f64> = out.positions[0]
                 .iter()
@@ -2586,14 +2619,22 @@ mod tests {
             (inner.iter().sum::<f64>() / inner.len() as f64).sqrt()
         };
         eprintln!(
-            "ridges: RMS off {:.6}, on {:.6} (σ {sigma}, R {:.4}, r_kmin {:.4}); {} points within less than R",
+            "ridges: RMS off {:.6}, on {:.6}, on without the relief kernel {:.6} (σ {sigma}, R {:.4}, r_kmin {:.4}); {} points within less than R",
             rms(&off),
             rms(&on),
+            rms(&unweighted),
             on.report.scales.radius,
             on.report.scales.r_kmin,
             shrunk(&on)
         );
         assert!(shrunk(&on) > 0);
+        // The relief kernel weighs the nearest samples most within the smaller radius.
+        assert!(
+            rms(&on) < 0.95 * rms(&unweighted),
+            "kernel {} unweighted {}",
+            rms(&on),
+            rms(&unweighted)
+        );
         assert!(
             rms(&on) < 0.8 * rms(&off),
             "on {} off {}",

@@ -119,6 +119,82 @@ fn guarded_cholesky(
     Some(chol)
 }
 
+/// As [`centre_height`] with a weight `wᵢ ∈ (0, 1]` per sample (weighted least squares):
+/// samples of weight below [`QUADRANT_WEIGHT`] do not count for the quadrant rule, and the
+/// leverage bound applies to the weighted height's noise variance `Σ cᵢ²` (`cᵢ` the
+/// height's coefficient of sample `i`).
+pub fn centre_height_weighted(
+    xs: &[f64],
+    ys: &[f64],
+    hs: &[f64],
+    ws: &[f64],
+    scale: f64,
+) -> Option<f64> {
+    if scale.is_nan() || scale <= 0.0 {
+        return None;
+    }
+    let inv = 1.0 / scale;
+    let fit = |dim: usize| -> Option<Fit> {
+        let mut quadrants = [false; 4];
+        let mut ata = Matrix6::<f64>::zeros();
+        let mut atb = Vector6::<f64>::zeros();
+        let mut n = 0usize;
+        for i in 0..xs.len() {
+            let (x, y) = (xs[i] * inv, ys[i] * inv);
+            let w = ws[i];
+            if w >= QUADRANT_WEIGHT {
+                n += 1;
+                if x != 0.0 || y != 0.0 {
+                    quadrants[usize::from(x < 0.0) * 2 + usize::from(y < 0.0)] = true;
+                }
+            }
+            let mut phi = basis(x, y);
+            for k in dim..6 {
+                phi[k] = 0.0;
+            }
+            ata += w * phi * phi.transpose();
+            atb += w * phi * (hs[i] * inv);
+        }
+        if n < MIN_SAMPLES || !quadrants.iter().all(|&q| q) {
+            return None;
+        }
+        for k in dim..6 {
+            ata[(k, k)] = 1.0;
+        }
+        let chol = ata.cholesky()?;
+        let l = chol.l_dirty();
+        let diag = (0..dim).map(|i| l[(i, i)]);
+        let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
+            (lo.min(d), hi.max(d))
+        });
+        if lo.is_nan() || lo <= MIN_CONDITION * hi {
+            return None;
+        }
+        let height = chol.solve(&atb)[0] * scale;
+        let v = chol.solve(&Vector6::x());
+        let mut leverage = 0.0;
+        for i in 0..xs.len() {
+            let mut phi = basis(xs[i] * inv, ys[i] * inv);
+            for k in dim..6 {
+                phi[k] = 0.0;
+            }
+            let c = ws[i] * v.dot(&phi);
+            leverage += c * c;
+        }
+        height.is_finite().then_some(Fit { height, leverage })
+    };
+    match fit(6)? {
+        Fit { height, leverage } if leverage <= MAX_LEVERAGE => Some(height),
+        _ => fit(3)
+            .filter(|f| f.leverage <= MAX_LEVERAGE)
+            .map(|f| f.height),
+    }
+}
+
+/// Smallest weight at which a sample counts for [`centre_height_weighted`]'s sample and
+/// quadrant rules.
+pub const QUADRANT_WEIGHT: f64 = 0.1;
+
 /// A fitted centre height and its leverage `φ(0)ᵀ(AᵀA)⁻¹φ(0)`.
 struct Fit {
     height: f64,
@@ -185,6 +261,37 @@ mod tests {
         assert!((h - 0.2).abs() < 1e-12);
         let h = centre_height_without(&xs, &ys, &hs, 1.0, 24).unwrap();
         assert!((h - 0.2).abs() < 1e-12);
+    }
+
+    /// Unit weights give the unweighted fit; a sample of negligible weight is ignored
+    /// (an outlier at the centre does not move the height); weights that leave a
+    /// quadrant without a sample of weight ≥ `QUADRANT_WEIGHT` refuse the fit.
+    #[test]
+    fn weighted_fit_reproduces_the_quadric_and_ignores_light_samples() {
+        let f = |x: f64, y: f64| 0.2 + 0.1 * x - 0.3 * y + 0.5 * x * x - 0.2 * x * y + 0.1 * y * y;
+        let (mut xs, mut ys, mut hs) = samples(f);
+        let ones = vec![1.0; xs.len()];
+        let plain = centre_height(&xs, &ys, &hs, 1.0).unwrap();
+        let weighted = centre_height_weighted(&xs, &ys, &hs, &ones, 1.0).unwrap();
+        assert!((plain - weighted).abs() < 1e-12, "{plain} {weighted}");
+        let mut ws: Vec<f64> = xs
+            .iter()
+            .zip(&ys)
+            .map(|(x, y)| (-(x * x + y * y)).exp())
+            .collect();
+        let h = centre_height_weighted(&xs, &ys, &hs, &ws, 1.0).unwrap();
+        assert!((h - 0.2).abs() < 1e-12, "{h}");
+        xs.push(0.01);
+        ys.push(0.0);
+        hs.push(5.0);
+        ws.push(1e-12);
+        let h = centre_height_weighted(&xs, &ys, &hs, &ws, 1.0).unwrap();
+        assert!((h - 0.2).abs() < 1e-9, "{h}");
+        let light: Vec<f64> = xs
+            .iter()
+            .map(|&x| if x < 0.0 { 0.05 } else { 1.0 })
+            .collect();
+        assert!(centre_height_weighted(&xs, &ys, &hs, &light, 1.0).is_none());
     }
 
     #[test]

@@ -523,6 +523,7 @@ const NEIGHBOR_KEYS: &[&str] = &[
     "thin_parts",
     "slabs",
     "adaptive_radius",
+    "relief_kernel",
 ];
 const GRID_KEYS: &[&str] = &["size", "window", "interpolation", "triangulation"];
 const FLOW_KEYS: &[&str] = &[
@@ -1038,6 +1039,15 @@ impl Checker {
                     "neighbors.adaptive_radius",
                     read_adaptive_radius,
                     |p, v| p.neighbors.adaptive_radius = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "relief_kernel",
+                    "neighbors.relief_kernel",
+                    Checker::read_f64,
+                    |p, v| p.neighbors.relief_kernel = v,
                 );
             }
         }
