@@ -1583,21 +1583,26 @@ impl Flow {
     /// ([`scale::gated`]), the point's radius by the ICI rule over its kept neighbours
     /// ([`scale::select`]); those farther in the tangent plane leave `s.keep` (built first
     /// where `filter` says it is not yet). Whether the radius is below R.
+    #[allow(clippy::too_many_arguments)]
     fn smaller_radius(
         &self,
         cur: &[[f64; 3]],
-        union: &[u32],
+        lists: &NeighborLists,
+        t: usize,
         local: &LocalFrame,
         filter: bool,
         neighbour_normals: &[Vector3<f64>],
         s: &mut Scratch,
     ) -> bool {
-        if !scale::can_shrink(self.radius, self.r_kmin)
-            || !scale::gated(
-                &local.n,
-                union.iter().map(|&j| &neighbour_normals[j as usize]),
-            )
-        {
+        let union = lists.union(t);
+        // The channels that see the point: those with samples enough for a plane.
+        let channels = lists.per_scan(t).filter(|l| l.len() >= 3).count();
+        let min_cos = scale::spread(
+            &local.n,
+            union.iter().map(|&j| &neighbour_normals[j as usize]),
+        );
+        let floor = scale::floor(self.r_kmin, min_cos, self.crease_cos, channels);
+        if !scale::gated(min_cos) || !scale::can_shrink(self.radius, floor) {
             return false;
         }
         if !filter {
@@ -1620,7 +1625,7 @@ impl Flow {
             &s.ys,
             &s.hs,
             self.radius,
-            self.r_kmin,
+            floor,
             scale::KAPPA * self.sigma,
             &mut s.scale,
         );
@@ -1694,14 +1699,7 @@ impl Flow {
         let local = LocalFrame::from_normal(p, est.normal);
         let smaller_radius = self.adaptive_radius
             && iteration > 0
-            && self.smaller_radius(
-                cur,
-                lists.union(t),
-                &local,
-                frame.filter,
-                neighbour_normals,
-                s,
-            );
+            && self.smaller_radius(cur, lists, t, &local, frame.filter, neighbour_normals, s);
         let weighted = smaller_radius && self.relief_kernel > 0.0;
         self.resample(
             cur,

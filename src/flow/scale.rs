@@ -10,7 +10,8 @@
 //! a quadric's bias on relief finer than its radius stays, so a small κ ([`KAPPA`]) tests
 //! the bias left. The rule runs only where the neighbours' normals spread by more than
 //! [`GATE_DEGREES`] from the point's ([`gated`]), and never below `r_kmin` (Eq. 8's floor:
-//! about `k_min` samples per scan): without the gate, on smooth shapes it shrank radii
+//! about `k_min` samples per scan; at a fold gentler than a crease seen by more than two
+//! channels, about `2 k_min` samples over all of them, [`floor`]): without the gate, on smooth shapes it shrank radii
 //! from noise (torus, 5 views, 1 %: RMS ÷ noisy 0.147 → 0.171 at κ 0.05); without the
 //! floor, on sparse scans where R is `r_kmin` it left too few samples per scan (ridges
 //! of wavelength 2R: RMS +30 %). `docs/algorithm.md`, "Relief finer than R".
@@ -32,14 +33,44 @@ pub const KAPPA: f64 = 0.07;
 /// degrees from the point's.
 pub const GATE_DEGREES: f64 = 15.0;
 
-/// Whether the rule runs at a point with `normal`, given its neighbours' normals (NaN
-/// where unknown; a NaN never opens the gate).
-pub fn gated<'a>(
+/// Where a neighbour's normal is more than this many degrees from the point's (a fold, not
+/// the curvature of a smooth part), the floor falls with the channels ([`floor`]).
+pub const FOLD_DEGREES: f64 = 30.0;
+
+/// The channels whose samples the floor `r_kmin` is sized for: where more channels see a
+/// fold, the consensus averages their heights and each channel's fit may use fewer samples.
+pub const FLOOR_CHANNELS: f64 = 2.0;
+
+/// How far the neighbours' normals spread from the point's: the smallest `|cos|` of the
+/// angle between `normal` and a neighbour's (NaN where unknown, and ignored; 1 if none).
+pub fn spread<'a>(
     normal: &Vector3<f64>,
-    mut neighbours: impl Iterator<Item = &'a Vector3<f64>>,
-) -> bool {
-    let min_cos = GATE_DEGREES.to_radians().cos();
-    neighbours.any(|n| n.dot(normal).abs() < min_cos)
+    neighbours: impl Iterator<Item = &'a Vector3<f64>>,
+) -> f64 {
+    neighbours
+        .map(|n| n.dot(normal).abs())
+        .filter(|c| c.is_finite())
+        .fold(1.0, f64::min)
+}
+
+/// Whether the rule runs at a point whose neighbours' normals [`spread`] to `min_cos`.
+pub fn gated(min_cos: f64) -> bool {
+    min_cos < GATE_DEGREES.to_radians().cos()
+}
+
+/// The smallest radius the rule may choose: `r_kmin`, about `k_min` samples per scan (Eq. 8),
+/// and at a fold seen by `channels` channels, `r_kmin √(FLOOR_CHANNELS / channels)` where that
+/// is smaller: about `FLOOR_CHANNELS · k_min` samples over all of them. A fold: the spread
+/// `min_cos` is past [`FOLD_DEGREES`] but within the crease test's `crease_cos` (beyond it
+/// the crease test already drops the other face's samples, and a lower floor only thinned
+/// the point's own face: the results table's cube and CAD part, 12 views, 1 %, +5 %).
+pub fn floor(r_kmin: f64, min_cos: f64, crease_cos: Option<f64>, channels: usize) -> f64 {
+    let fold = min_cos < FOLD_DEGREES.to_radians().cos() && crease_cos.is_none_or(|c| min_cos >= c);
+    if fold && channels as f64 > FLOOR_CHANNELS {
+        r_kmin * (FLOOR_CHANNELS / channels as f64).sqrt()
+    } else {
+        r_kmin
+    }
 }
 
 /// Whether any radius below R is at or above `floor` (else [`select`] can only say R).
@@ -159,8 +190,33 @@ mod tests {
         let near = Vector3::new(0.1, 0.0, 1.0).normalize(); // 5.7°
         let far = Vector3::new(0.4, 0.0, 1.0).normalize(); // 21.8°
         let unknown = Vector3::repeat(f64::NAN);
-        assert!(!gated(&n, [near, unknown].iter()));
-        assert!(gated(&n, [near, far].iter()));
-        assert!(gated(&n, [-far].iter()), "orientation does not matter");
+        assert!(!gated(spread(&n, [near, unknown].iter())));
+        assert!(gated(spread(&n, [near, far].iter())));
+        assert!(
+            gated(spread(&n, [-far].iter())),
+            "orientation does not matter"
+        );
+        assert_eq!(spread(&n, [unknown].iter()), 1.0);
+    }
+
+    #[test]
+    fn the_floor_falls_with_the_channels_at_folds_only() {
+        let n = Vector3::z();
+        let curved = Vector3::new(0.4, 0.0, 1.0).normalize(); // 21.8°: smooth curvature
+        let fold = Vector3::new(0.7, 0.0, 1.0).normalize(); // 35°
+        let crease = Vector3::new(1.0, 0.0, 1.0).normalize(); // 45°
+        let (smooth, folded) = (spread(&n, [curved].iter()), spread(&n, [fold].iter()));
+        let creased = spread(&n, [fold, crease].iter());
+        let at = Some(40f64.to_radians().cos());
+        assert_eq!(floor(1.0, smooth, at, 8), 1.0);
+        assert_eq!(floor(1.0, folded, at, 2), 1.0, "two channels: r_kmin");
+        assert_eq!(floor(1.0, folded, at, 1), 1.0, "never above r_kmin");
+        assert!((floor(1.0, folded, at, 8) - 0.5).abs() < 1e-12);
+        assert_eq!(
+            floor(1.0, creased, at, 8),
+            1.0,
+            "the crease test's, not the floor's"
+        );
+        assert!((floor(1.0, creased, None, 8) - 0.5).abs() < 1e-12);
     }
 }
