@@ -377,6 +377,12 @@ fn fit_plane(
     }
 }
 
+/// [`robust_normal`] skips its search where the plane of all the points leaves every
+/// residual within this fraction of `sigma`: no point is an outlier there, and the search
+/// would end with them all (on the CAD part, 4 views, it skips most points after the first
+/// iterations; CPU time −22 %, near-edge RMS unchanged at 0.5 and at 1; docs/performance.md).
+const PLANAR: f64 = 0.5;
+
 /// Robust normal of a neighbourhood given relative to the point (`pts`
 /// contains the point itself at the origin, or not; either works), oriented
 /// towards `reference`. `sigma` is the noise level (a floor for the inlier
@@ -399,6 +405,17 @@ pub fn robust_normal(
     if !(scale > 0.0 && scale.is_finite()) {
         return None;
     }
+    // 0. Where the plane of all the points leaves every residual well within the floor,
+    //    the forward search would keep them all: that plane is the estimate.
+    s.inliers.extend(0..n as u32);
+    if let Some((nrm, c, planarity)) = fit_plane(pts, &s.inliers, false) {
+        let within = PLANAR * sigma;
+        if pts.iter().all(|p| (p - c).dot(&nrm).abs() <= within) {
+            let normal = if nrm.dot(reference) < 0.0 { -nrm } else { nrm };
+            return Some(NormalEstimate { normal, planarity });
+        }
+    }
+    s.inliers.clear();
     // 1. Random candidate planes through the point, scored by the median residual.
     let m = params.subset_size.clamp(3, n + 1) - 1;
     let mut best: Option<(f64, Vector3<f64>)> = None;
@@ -527,6 +544,34 @@ mod robust_tests {
         let cluster = vec![Vector3::zeros(); 5];
         assert!(robust_normal(&cluster, 0.01, &params, &mut rng, &Vector3::z(), &mut s).is_none());
         assert!(s.inliers().is_empty());
+    }
+
+    #[test]
+    fn a_plane_within_the_floor_keeps_every_point_and_an_outlier_is_still_cut() {
+        let mut s = RobustScratch::default();
+        let params = RobustParams {
+            subsets: 16,
+            subset_size: 3,
+            threshold: 2.5,
+        };
+        let sigma = 0.01;
+        let tilt = Vector3::new(0.1, -0.2, 1.0).normalize();
+        let u = tilt.cross(&Vector3::x()).normalize();
+        let w = tilt.cross(&u);
+        let mut plane: Vec<Vector3<f64>> = (0..49)
+            .map(|i| {
+                let (a, b) = ((i % 7) as f64 - 3.0, (i / 7) as f64 - 3.0);
+                a * 0.1 * u + b * 0.1 * w + (0.1 * sigma * ((i * 7 % 5) as f64 - 2.0) / 2.0) * tilt
+            })
+            .collect();
+        let est = robust_normal(&plane, sigma, &params, &mut Rng::new(3), &tilt, &mut s).unwrap();
+        assert_eq!(s.inliers().len(), plane.len());
+        assert!(est.normal.dot(&tilt) > 1.0 - 1e-4, "{:?}", est.normal);
+        plane[10] += 3.0 * sigma * tilt;
+        let est = robust_normal(&plane, sigma, &params, &mut Rng::new(3), &tilt, &mut s).unwrap();
+        assert!(!s.inliers().contains(&10), "the outlier is an inlier");
+        assert_eq!(s.inliers().len(), plane.len() - 1);
+        assert!(est.normal.dot(&tilt) > 1.0 - 1e-4, "{:?}", est.normal);
     }
 
     /// A noiseless cube surface sampled on jittered grids; returns points and true normals.

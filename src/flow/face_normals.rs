@@ -25,6 +25,11 @@ pub struct FaceFilter {
     pub angle: f64,
 }
 
+/// A point's mode seeking stops once a step moves its estimate less than this (radians,
+/// about): most points settle within a few of the `rounds` steps, and the rest of them
+/// would change the normal by less than the crease test can tell.
+const SETTLED: f64 = 1e-6;
+
 /// The weight of a neighbour whose normal makes `|cos|` with the point's, for a scale
 /// `one_minus_cos = 1 − cos a`.
 fn weight(abs_cos: f64, one_minus_cos: f64) -> f64 {
@@ -35,7 +40,7 @@ fn weight(abs_cos: f64, one_minus_cos: f64) -> f64 {
 /// Sharpens `normals` (indexed like the job's points; a non-finite normal is no target's
 /// and is skipped) in place, in two stages.
 ///
-/// 1. Mode seeking (`filter.rounds` steps): every target `t` (the point `targets[t].0`)
+/// 1. Mode seeking (up to `filter.rounds` steps, fewer once it settles): every target `t` (the point `targets[t].0`)
 ///    starts at its own normal `m` and repeatedly replaces it by the unit weighted mean of
 ///    its neighbours' *unfiltered* normals (`lists.union(t)`, itself among them), each
 ///    oriented like `m` and weighted by [`weight`] of its angle to `m`. A blended normal
@@ -63,7 +68,13 @@ pub fn sharpen(
             let mut m = own;
             for _ in 0..filter.rounds {
                 match weighted_mean(m, lists.union(t), old, one_minus_cos) {
-                    Some(mean) => m = mean,
+                    Some(mean) => {
+                        let moved = (mean - m).norm_squared();
+                        m = mean;
+                        if moved < SETTLED * SETTLED {
+                            break;
+                        }
+                    }
                     None => break,
                 }
             }
