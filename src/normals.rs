@@ -378,9 +378,11 @@ fn fit_plane(
 }
 
 /// [`robust_normal`] skips its search where the plane of all the points leaves every
-/// residual within this fraction of `sigma`: no point is an outlier there, and the search
-/// would end with them all (on the CAD part, 4 views, it skips most points after the first
-/// iterations; CPU time −22 %, near-edge RMS unchanged at 0.5 and at 1; docs/performance.md).
+/// residual within this fraction of `sigma` (the inlier floor): no point is an outlier, and
+/// the search, whose limit is at least `sigma`, grows to all of them and fits the same plane
+/// (on the CAD part, 4 views: byte-identical output, CPU time 22.1 → 16.1 s). The
+/// floor is absolute, unlike session 11's median-scaled limit, so a plane blended across a
+/// crease, whose far samples lie well past σ, still gets the search (docs/performance.md).
 const PLANAR: f64 = 0.5;
 
 /// Robust normal of a neighbourhood given relative to the point (`pts`
