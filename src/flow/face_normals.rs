@@ -40,9 +40,9 @@ fn weight(abs_cos: f64, one_minus_cos: f64) -> f64 {
 /// Sharpens `normals` (indexed like the job's points; a non-finite normal is no target's
 /// and is skipped) in place, in two stages.
 ///
-/// 1. Mode seeking (up to `filter.rounds` steps, fewer once it settles): every target `t` (the point `targets[t].0`)
-///    starts at its own normal `m` and repeatedly replaces it by the unit weighted mean of
-///    its neighbours' *unfiltered* normals (`lists.union(t)`, itself among them), each
+/// 1. Mode seeking (up to `filter.rounds` steps, fewer once it settles): every target `t`
+///    (the point `targets[t].0`) starts at its own normal `m` and repeatedly replaces it by
+///    the unit weighted mean of its neighbours' *unfiltered* normals (`lists.union(t)`, itself among them), each
 ///    oriented like `m` and weighted by [`weight`] of its angle to `m`. A blended normal
 ///    near a crease climbs to the nearer face's cluster; the normals themselves never mix,
 ///    so a curved surface keeps its curvature (a cloud-wide iteration staircases a torus:
