@@ -42,8 +42,9 @@ fn weight(abs_cos: f64, one_minus_cos: f64) -> f64 {
 ///
 /// 1. Mode seeking (up to `filter.rounds` steps, fewer once it settles): every target `t`
 ///    (the point `targets[t].0`) starts at its own normal `m` and repeatedly replaces it by
-///    the unit weighted mean of its neighbours' *unfiltered* normals (`lists.union(t)`, itself among them), each
-///    oriented like `m` and weighted by [`weight`] of its angle to `m`. A blended normal
+///    the unit weighted mean of its neighbours' *unfiltered* normals (`lists.union(t)`,
+///    itself among them), each oriented like `m` and weighted by [`weight`] of its angle to
+///    `m`. A blended normal
 ///    near a crease climbs to the nearer face's cluster; the normals themselves never mix,
 ///    so a curved surface keeps its curvature (a cloud-wide iteration staircases a torus:
 ///    results-table torus 2 % ring5 0.140 → 0.186 with 20 such rounds).
