@@ -1581,8 +1581,9 @@ impl Flow {
 
     /// Step 1b (`neighbors.adaptive_radius`): where the neighbours' normals spread
     /// ([`scale::gated`]), the point's radius by the ICI rule over its kept neighbours
-    /// ([`scale::select`]); those farther in the tangent plane leave `s.keep` (built first
-    /// where `filter` says it is not yet). Whether the radius is below R.
+    /// ([`scale::select`], never below [`scale::floor`]); those farther in the tangent plane
+    /// leave `s.keep` (built first where `filter` says it is not yet). Whether the radius is
+    /// below R.
     #[allow(clippy::too_many_arguments)]
     fn smaller_radius(
         &self,
@@ -1595,14 +1596,17 @@ impl Flow {
         s: &mut Scratch,
     ) -> bool {
         let union = lists.union(t);
-        // The channels that see the point: those with samples enough for a plane.
-        let channels = lists.per_scan(t).filter(|l| l.len() >= 3).count();
         let min_cos = scale::spread(
             &local.n,
             union.iter().map(|&j| &neighbour_normals[j as usize]),
         );
+        if !scale::gated(min_cos) {
+            return false;
+        }
+        // The channels that see the point: those with samples enough for a plane.
+        let channels = lists.per_scan(t).filter(|l| l.len() >= 3).count();
         let floor = scale::floor(self.r_kmin, min_cos, self.crease_cos, channels);
-        if !scale::gated(min_cos) || !scale::can_shrink(self.radius, floor) {
+        if !scale::can_shrink(self.radius, floor) {
             return false;
         }
         if !filter {
