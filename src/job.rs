@@ -524,7 +524,7 @@ pub fn fingerprint(spec: &JobSpec, ascii: bool) -> String {
 }
 
 /// 64-bit FNV-1a: stable across Rust versions and platforms (unlike `DefaultHasher`).
-struct Fnv1a(u64);
+pub(crate) struct Fnv1a(pub(crate) u64);
 
 impl Default for Fnv1a {
     fn default() -> Self {
@@ -533,7 +533,8 @@ impl Default for Fnv1a {
 }
 
 impl Fnv1a {
-    fn write(&mut self, bytes: &[u8]) {
+    /// Hashes `bytes` as one field (followed by a separator).
+    pub(crate) fn write(&mut self, bytes: &[u8]) {
         for &b in bytes {
             self.0 ^= u64::from(b);
             self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
@@ -559,6 +560,10 @@ pub struct RunOptions<'a> {
     pub cancel: Option<&'a AtomicBool>,
     /// Keep the target scans' points in [`JobReport::points`] (`--html`).
     pub keep_points: bool,
+    /// Write each output to its part file ([`crate::shard::part_path`]) instead of its
+    /// final path (`run --shard`); the contents are those of the final file (a poses
+    /// config's relative paths are still relative to the final file's folder).
+    pub parts: bool,
 }
 
 /// The memory check made before the computation.
@@ -890,6 +895,14 @@ pub fn run_job_with(
     } else {
         Encoding::BinaryLittleEndian
     };
+    // Where each output is written: its final path, or its part file in a sharded run.
+    let dest = |path: &Path| {
+        if options.parts {
+            crate::shard::part_path(path)
+        } else {
+            path.to_path_buf()
+        }
+    };
     let mut staged: Vec<Staged> = Vec::new();
     for (k, &t) in spec.targets.iter().enumerate() {
         let Some(path) = spec.output.per_scan_path(&scans[t].name) else {
@@ -931,19 +944,19 @@ pub fn run_job_with(
             &outcome.unstable[k],
             None,
         );
-        staged.push(stage_output(&path, &cloud, encoding)?);
+        staged.push(stage_output(&dest(&path), &cloud, encoding)?);
     }
     if let Some(path) = &spec.output.merged {
         let cloud = merged_cloud(&scans, &spec.targets, &outcome, &mut notes);
-        staged.push(stage_output(path, &cloud, encoding)?);
+        staged.push(stage_output(&dest(path), &cloud, encoding)?);
     }
     if spec.output.e57.is_some() || spec.output.las.is_some() {
-        staged.extend(stage_formats(spec, &scans, &outcome, &mut notes)?);
+        staged.extend(stage_formats(spec, &scans, &outcome, &mut notes, &dest)?);
     }
     let mut poses_output = None;
     if let Some(path) = &spec.output.poses {
         let (config, written) = poses_config(spec, &scans, &outcome.report, origin, path);
-        staged.push(poses::stage_poses(path, &config)?);
+        staged.push(poses::stage_poses_at(path, &dest(path), &config)?);
         notes.push(format!("{}: {}", path.display(), written.note));
         poses_output = Some(written);
     }
@@ -1274,10 +1287,12 @@ fn stage_formats(
     scans: &[LoadedScan],
     outcome: &pipeline::Outcome,
     notes: &mut Vec<String>,
+    dest: &dyn Fn(&Path) -> PathBuf,
 ) -> Result<Vec<Staged>, JobError> {
     let positions = sensor_frame_positions(scans, &spec.targets, outcome);
     let mut staged = Vec::new();
     for path in spec.output.e57.iter().chain(&spec.output.las) {
+        let path = &dest(path);
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|source| JobError::OutputDir {
                 path: dir.to_path_buf(),
@@ -1326,7 +1341,7 @@ fn stage_formats(
                 },
             })
             .collect();
-        let (file, n) = e57::stage_e57(path, &out).map_err(|e| JobError::E57(Box::new(e)))?;
+        let (file, n) = e57::stage_e57(&dest(path), &out).map_err(|e| JobError::E57(Box::new(e)))?;
         notes.extend(n);
         staged.push(file);
     }
@@ -1350,7 +1365,7 @@ fn stage_formats(
                 source,
             });
         }
-        staged.push(las::stage_las(path, &out).map_err(|e| JobError::Las(Box::new(e)))?);
+        staged.push(las::stage_las(&dest(path), &out).map_err(|e| JobError::Las(Box::new(e)))?);
     }
     Ok(staged)
 }

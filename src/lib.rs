@@ -5,7 +5,7 @@
 //! ([`scanset`]) — and parameters ([`params`]); [`job`] reads them, [`pipeline`]
 //! denoises every target scan with every scan as a channel of the patch-space
 //! Beltrami flow ([`beltrami`], Wetzler, Rosman & Kimmel 2012, Eq. 1 with n > 1),
-//! and [`report`] says what happened.
+//! and [`report`] says what happened; [`shard`] splits a run into shards and merges them.
 //!
 //! ```
 //! use beltrami::params::{NoiseSigma, Params};
@@ -47,5 +47,6 @@ pub mod quadric;
 pub mod report;
 pub mod resources;
 pub mod scanset;
+pub mod shard;
 pub mod synth;
 pub mod synthetic;

@@ -22,6 +22,7 @@ use beltrami::pipeline::{IterationStats, Observer};
 use beltrami::report::{self, JobEntry, JobStatus, OutputFile, RunReport};
 use beltrami::resources;
 use beltrami::scanset::Pose;
+use beltrami::shard::{self, Shard};
 
 /// Writes a line to stderr, ignoring errors (a closed stderr must not panic the run).
 macro_rules! say {
@@ -56,6 +57,9 @@ struct Cli {
 enum Command {
     /// Run the jobs of a config file.
     Run(RunArgs),
+    /// Stitch the partial results of `run --shard K/N` into the final outputs and one
+    /// run report, once every work unit has them (docs/cluster.md).
+    Merge(MergeArgs),
     /// Validate a config, its scan files and poses; print what would run; write nothing.
     Check(CheckArgs),
     /// Denoise scans without a config: PLY clouds already in one frame (one channel each),
@@ -110,8 +114,36 @@ struct RunArgs {
     /// (same config, parameters and input files; every output present). Needs --report.
     #[arg(long)]
     skip_existing: bool,
+    /// Run only shard K of N: the work units (today: jobs, in config order after --job)
+    /// whose 0-based index modulo N is K − 1, writing partial results under
+    /// `.beltrami-parts/` beside their outputs; `beltrami merge` makes the final outputs.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+    shard: Option<Shard>,
     #[command(flatten)]
     common: Common,
+}
+
+fn parse_shard(text: &str) -> Result<Shard, String> {
+    text.parse::<Shard>().map_err(|e| e.to_string())
+}
+
+#[derive(Debug, Args)]
+struct MergeArgs {
+    /// The YAML config the shards ran (docs/config.md).
+    config: PathBuf,
+    /// Merge only the named job (repeatable); as given to the shards' runs.
+    #[arg(long = "job", value_name = "NAME")]
+    jobs: Vec<String>,
+    /// Write the final run report (the same JSON as `run --report`, so that a later
+    /// `run --skip-existing` reads it) to this file.
+    #[arg(long, value_name = "FILE.json")]
+    report: Option<PathBuf>,
+    /// As given to the shards' runs (part of the jobs' fingerprints).
+    #[arg(long)]
+    ascii: bool,
+    /// No summary on stderr (errors are still printed).
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(Debug, Args)]
@@ -171,6 +203,7 @@ pub fn main() -> i32 {
     };
     let result = match cli.command {
         Command::Run(a) => run(a),
+        Command::Merge(a) => merge(a),
         Command::Check(a) => check(a),
         Command::Denoise(a) => denoise(a),
         Command::Synth(a) => synth::run(a),
@@ -221,16 +254,91 @@ fn run(a: RunArgs) -> Result<i32> {
     if a.skip_existing && a.common.report.is_none() {
         bail!("--skip-existing needs --report FILE: the report of the earlier run records which jobs finished");
     }
+    if let Some(s) = a.shard {
+        if a.skip_existing {
+            bail!("--shard {s}: --skip-existing does not apply (rerun a shard to redo its units)");
+        }
+        if a.common.html.is_some() {
+            bail!("--shard {s}: --html is not supported with --shard");
+        }
+    }
     let cfg = config::load_config(&a.config)?;
-    let jobs = select_jobs(&cfg, &a.jobs)?;
+    let mut jobs = select_jobs(&cfg, &a.jobs)?;
     let threads = init_threads(a.common.threads)?;
+    if let Some(s) = a.shard {
+        let units = shard::units(&jobs);
+        let mine: Vec<usize> = units
+            .iter()
+            .filter(|u| s.selects(u))
+            .map(|u| u.job)
+            .collect();
+        if !a.common.quiet {
+            let names: Vec<String> = mine.iter().map(|&j| format!("'{}'", jobs[j].name)).collect();
+            say!(
+                "shard {s}: {} of {} work units{}{}",
+                mine.len(),
+                units.len(),
+                if names.is_empty() { "" } else { ": jobs " },
+                names.join(", ")
+            );
+        }
+        jobs = mine.into_iter().map(|j| jobs[j].clone()).collect();
+    }
     run_jobs(
         Some(cfg.path.clone()),
         &jobs,
         &a.common,
         threads,
         a.skip_existing,
+        a.shard,
     )
+}
+
+/// `beltrami merge`: checks every unit's partial results (nothing written when one is
+/// missing), then writes the final outputs and, with `--report`, the run report.
+fn merge(a: MergeArgs) -> Result<i32> {
+    let cfg = config::load_config(&a.config)?;
+    let jobs = select_jobs(&cfg, &a.jobs)?;
+    if let Some(path) = &a.report {
+        check_report_path(path, Some(&cfg.path), &jobs)?;
+    }
+    let ready = match shard::plan_merge(&jobs, a.ascii) {
+        Ok(r) => r,
+        Err(e @ shard::ShardError::Incomplete { .. }) => {
+            say!("error: {}: {e}", cfg.path.display());
+            return Ok(1);
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let entries = shard::commit_merge(&ready)?;
+    let report = RunReport {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        config: Some(cfg.path.clone()),
+        threads: rayon::current_num_threads(),
+        interrupted: false,
+        finished: true,
+        jobs: Vec::new(),
+        peak_rss_bytes: peak_rss_bytes(),
+    };
+    if let Some(path) = &a.report {
+        let mut json = serde_json::to_value(&report).context("cannot encode the report")?;
+        json["jobs"] = serde_json::Value::Array(entries);
+        write_json(path, &json, "report")?;
+    }
+    if !a.quiet {
+        for r in &ready {
+            for p in &r.report.parts {
+                say!("job '{}': wrote {}", r.report.job, p.output.display());
+            }
+        }
+        say!(
+            "merged {} of {} work units ({} jobs)",
+            ready.len(),
+            ready.len(),
+            jobs.len()
+        );
+    }
+    Ok(0)
 }
 
 /// Set by the first SIGINT/SIGTERM/SIGHUP: no new job starts.
@@ -300,6 +408,7 @@ fn run_jobs(
     common: &Common,
     threads: usize,
     skip_existing: bool,
+    shard: Option<Shard>,
 ) -> Result<i32> {
     if let Some(path) = &common.report {
         check_report_path(path, config.as_deref(), jobs)?;
@@ -328,6 +437,7 @@ fn run_jobs(
         max_memory: common.max_memory,
         cancel: Some(&CANCEL),
         keep_points: visuals.wanted(),
+        parts: shard.is_some(),
     };
     for (i, spec) in jobs.iter().enumerate() {
         if CANCEL.load(Ordering::SeqCst) {
@@ -390,6 +500,16 @@ fn run_jobs(
                 }
             }
         };
+        if let (Some(s), JobStatus::Succeeded | JobStatus::Failed) = (shard, report.jobs[i].status) {
+            let fingerprint = report.jobs[i].fingerprint.clone().unwrap_or_default();
+            if let Err(e) = shard::write_part_report(spec, s, &fingerprint, &report.jobs[i]) {
+                let msg = format!("{:#}", anyhow::Error::new(e));
+                say!("error: job '{}': {msg}", spec.name);
+                let entry = &mut report.jobs[i];
+                entry.status = JobStatus::Failed;
+                entry.error = Some(msg);
+            }
+        }
         update_report(common, &report);
     }
     report.interrupted = CANCEL.load(Ordering::SeqCst);
@@ -614,7 +734,7 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
     };
     job::check_outputs(&spec)?;
     let threads = init_threads(a.common.threads)?;
-    run_jobs(None, &[spec], &a.common, threads, false)
+    run_jobs(None, &[spec], &a.common, threads, false, None)
 }
 
 /// Whether `path` ends in `.<ext>` (any case).

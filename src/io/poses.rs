@@ -159,7 +159,21 @@ pub fn poses_yaml(cfg: &PosesConfig<'_>, dest: &Path) -> Result<String, PosesErr
 /// Creates `dest`'s folder and writes `cfg` to a fsynced temporary beside it; the caller
 /// renames it into place with [`Staged::commit`] (with the job's other outputs).
 pub fn stage_poses(dest: &Path, cfg: &PosesConfig<'_>) -> Result<Staged, PosesError> {
-    if let Some(dir) = dest.parent().filter(|d| !d.as_os_str().is_empty()) {
+    stage_poses_at(dest, dest, cfg)
+}
+
+/// Like [`stage_poses`], but the file (with its paths relative to `dest`'s folder) is
+/// staged at `write_to` instead: a sharded run's part file of the output `dest`.
+pub fn stage_poses_at(
+    dest: &Path,
+    write_to: &Path,
+    cfg: &PosesConfig<'_>,
+) -> Result<Staged, PosesError> {
+    for dir in [dest, write_to]
+        .iter()
+        .filter_map(|p| p.parent())
+        .filter(|d| !d.as_os_str().is_empty())
+    {
         std::fs::create_dir_all(dir).map_err(|source| PosesError::Dir {
             path: dir.to_path_buf(),
             source,
@@ -167,9 +181,9 @@ pub fn stage_poses(dest: &Path, cfg: &PosesConfig<'_>) -> Result<Staged, PosesEr
     }
     // After the folder exists, so the relative paths can follow its real location.
     let text = poses_yaml(cfg, dest)?;
-    atomic::stage(dest, |w| std::io::Write::write_all(w, text.as_bytes())).map_err(|source| {
+    atomic::stage(write_to, |w| std::io::Write::write_all(w, text.as_bytes())).map_err(|source| {
         PosesError::Write {
-            path: dest.to_path_buf(),
+            path: write_to.to_path_buf(),
             source,
         }
     })

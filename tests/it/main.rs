@@ -10,4 +10,5 @@ mod parsers;
 mod poses;
 mod quality;
 mod report_html;
+mod shards;
 mod support;

@@ -1,0 +1,217 @@
+#!/usr/bin/env bash
+# Stands up a one-node Slurm cluster on this machine (Debian's slurm-wlm and munge, the
+# daemons started directly as root, no systemd), runs a sharded beltrami batch on it as a
+# job array (one `run --shard K/N` per task) plus a dependent `merge` job, and checks the
+# merged outputs byte for byte against one single-process `beltrami run` of the same config.
+#
+#   sudo scripts/slurm-local.sh            # exits non-zero on any mismatch or failure
+#
+# Environment: TASKS (array size, default 4), JOBS (jobs in the batch, default 5),
+# WORK (folder for the batch, default a new temporary one), KEEP_SLURM=1 (leave the
+# daemons running at the end). CARGO_TARGET_DIR and CARGO_BUILD_JOBS are honoured for
+# the build. Optional: not part of .ci/run. See docs/cluster.md.
+set -euo pipefail
+
+TASKS=${TASKS:-4}
+JOBS=${JOBS:-5}
+repo=$(cd "$(dirname "$0")/.." && pwd)
+say() { printf 'slurm-local: %s\n' "$*" >&2; }
+die() { say "FAIL: $*"; exit 1; }
+
+[ "$(id -u)" = 0 ] || die "run as root (it installs packages and starts slurmctld, slurmd and munged)"
+
+# --- packages -----------------------------------------------------------------------------
+if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
+    say "installing slurm-wlm and munge"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -q >/dev/null
+    apt-get install -y -q slurm-wlm munge >/dev/null
+fi
+say "$(slurmctld -V)"
+
+# --- munge --------------------------------------------------------------------------------
+host=$(hostname)
+started=()
+cleanup() {
+    if [ "${KEEP_SLURM:-0}" != 1 ]; then
+        for pidfile in "${started[@]}"; do
+            if [ -s "$pidfile" ]; then
+                kill "$(cat "$pidfile")" 2>/dev/null || true
+            fi
+        done
+    fi
+}
+trap cleanup EXIT
+
+if [ ! -s /etc/munge/munge.key ]; then
+    mkdir -p /etc/munge
+    dd if=/dev/urandom of=/etc/munge/munge.key bs=1024 count=1 status=none
+fi
+chown munge:munge /etc/munge/munge.key
+chmod 400 /etc/munge/munge.key
+mkdir -p /run/munge /var/lib/munge /var/log/munge
+chown munge:munge /run/munge /var/lib/munge /var/log/munge
+if ! munge -n >/dev/null 2>&1; then
+    say "starting munged"
+    runuser -u munge -- /usr/sbin/munged
+    started+=(/run/munge/munged.pid)
+    for _ in $(seq 50); do munge -n >/dev/null 2>&1 && break; sleep 0.1; done
+    munge -n | unmunge >/dev/null || die "munged does not answer"
+fi
+
+# --- slurm --------------------------------------------------------------------------------
+conf_dir=/etc/slurm
+mkdir -p "$conf_dir" /var/spool/slurmctld /var/spool/slurmd /var/log/slurm
+if ! scontrol ping 2>/dev/null | grep -q UP; then
+    cat >"$conf_dir/slurm.conf" <<EOF
+# Written by beltrami's scripts/slurm-local.sh: one node, daemons run as root.
+ClusterName=beltrami-local
+SlurmctldHost=$host
+SlurmUser=root
+SlurmdUser=root
+AuthType=auth/munge
+ProctrackType=proctrack/linuxproc
+TaskPlugin=task/none
+SchedulerType=sched/backfill
+SelectType=select/cons_tres
+SelectTypeParameters=CR_CPU
+MpiDefault=none
+ReturnToService=2
+StateSaveLocation=/var/spool/slurmctld
+SlurmdSpoolDir=/var/spool/slurmd
+SlurmctldPidFile=/run/slurmctld.pid
+SlurmdPidFile=/run/slurmd.pid
+SlurmctldLogFile=/var/log/slurm/slurmctld.log
+SlurmdLogFile=/var/log/slurm/slurmd.log
+JobAcctGatherType=jobacct_gather/none
+AccountingStorageType=accounting_storage/none
+NodeName=$host CPUs=$(nproc) State=UNKNOWN
+PartitionName=local Nodes=ALL Default=YES MaxTime=INFINITE State=UP
+EOF
+    say "starting slurmctld and slurmd (node $host, $(nproc) CPUs)"
+    slurmctld
+    started+=(/run/slurmctld.pid)
+    slurmd
+    started+=(/run/slurmd.pid)
+fi
+for _ in $(seq 60); do
+    state=$(sinfo -h -n "$host" -o %T 2>/dev/null | head -1 || true)
+    case "$state" in
+        idle*|mixed*|allocated*) break ;;
+        down*|drain*) scontrol update nodename="$host" state=resume 2>/dev/null || true ;;
+    esac
+    sleep 1
+done
+case "$state" in idle*|mixed*|allocated*) ;; *) die "node $host is '$state', not idle (see /var/log/slurm/)";; esac
+say "node $host is $state"
+
+# --- beltrami -----------------------------------------------------------------------------
+say "building beltrami (release)"
+(cd "$repo" && cargo build --release --locked --quiet)
+bin="${CARGO_TARGET_DIR:-$repo/target}/release/beltrami"
+case "$bin" in /*) ;; *) bin="$repo/$bin" ;; esac
+[ -x "$bin" ] || die "no binary at $bin"
+
+# --- the batch ----------------------------------------------------------------------------
+# The work folder must be on a file system that every task sees at the same path: here,
+# one node, any local folder.
+work=${WORK:-$(mktemp -d /tmp/beltrami-slurm.XXXXXX)}
+mkdir -p "$work"
+chmod 755 "$work"
+say "work folder $work"
+"$bin" synth --shape sphere --views 3 --rays 40 --noise 1% --seed 11 -o "$work/sphere" >/dev/null
+"$bin" synth --shape cad --views 4 --rays 40 --noise 1% --seed 12 -o "$work/cad" >/dev/null
+
+# The same config in two trees of the same depth, so paths relative to the config match:
+# ref/ for the single-process run, sharded/ for the array.
+scans_of() { # the scans: lines of a synth set, with paths relative to a tree's config
+    sed -n '/^ *- /p' "$work/$1/set.yaml" | sed "s#path: *\"\?\([^,\"}]*\)\"\?#path: ../$1/\1#"
+}
+write_batch() {
+    local tree=$work/$1
+    mkdir -p "$tree"
+    {
+        printf 'version: 1\nparams:\n  flow: { iterations: 3 }\njobs:\n'
+        for j in $(seq 0 $((JOBS - 1))); do
+            local set=sphere
+            [ $((j % 2)) = 1 ] && set=cad
+            printf '  - name: job%d\n' "$j"
+            [ "$j" = 2 ] && printf '    params: { flow: { iterations: 2 } }\n'
+            printf '    scans:\n'
+            scans_of "$set"
+            printf '    output: { merged: out/job%d/denoised.ply, per_scan_dir: out/job%d/scans }\n' "$j" "$j"
+        done
+    } >"$tree/batch.yaml"
+}
+write_batch ref
+write_batch sharded
+"$bin" check "$work/ref/batch.yaml" >/dev/null || die "the batch config does not check (see: $bin check $work/ref/batch.yaml)"
+
+say "reference: one single-process run"
+"$bin" run "$work/ref/batch.yaml" --quiet --report "$work/ref/report.json"
+
+# --- the array and the merge (the scripts of docs/cluster.md) -----------------------------
+cat >"$work/shard.sbatch" <<EOF
+#!/bin/bash
+#SBATCH --job-name=beltrami-shard
+#SBATCH --array=1-$TASKS
+#SBATCH --cpus-per-task=1
+#SBATCH --output=$work/logs/shard-%A_%a.out
+set -euo pipefail
+exec "$bin" run "$work/sharded/batch.yaml" \\
+    --shard "\$SLURM_ARRAY_TASK_ID/\$SLURM_ARRAY_TASK_COUNT" \\
+    --threads "\${SLURM_CPUS_PER_TASK:-1}" \\
+    --report "$work/logs/shard-\$SLURM_ARRAY_TASK_ID.json"
+EOF
+cat >"$work/merge.sbatch" <<EOF
+#!/bin/bash
+#SBATCH --job-name=beltrami-merge
+#SBATCH --cpus-per-task=1
+#SBATCH --output=$work/logs/merge-%j.out
+set -euo pipefail
+exec "$bin" merge "$work/sharded/batch.yaml" --report "$work/sharded/report.json"
+EOF
+mkdir -p "$work/logs"
+array=$(sbatch --parsable "$work/shard.sbatch")
+array=${array%%;*}
+merge=$(sbatch --parsable --dependency=afterok:"$array" "$work/merge.sbatch")
+merge=${merge%%;*}
+say "submitted array job $array ($TASKS tasks) and merge job $merge (afterok:$array)"
+
+job_state() { scontrol show job "$1" 2>/dev/null | sed -n 's/.*JobState=\([A-Z_]*\).*/\1/p' | head -1; }
+deadline=$((SECONDS + 900))
+while :; do
+    state=$(job_state "$merge")
+    case "$state" in
+        COMPLETED) break ;;
+        FAILED|CANCELLED|TIMEOUT|NODE_FAIL|OUT_OF_MEMORY|BOOT_FAIL|DEADLINE)
+            cat "$work"/logs/*.out >&2 || true
+            die "merge job $merge ended $state" ;;
+        PENDING)
+            if scontrol show job "$merge" | grep -q 'Reason=DependencyNeverSatisfied'; then
+                cat "$work"/logs/*.out >&2 || true
+                die "a shard task failed: the merge's dependency can never be satisfied"
+            fi ;;
+    esac
+    [ $SECONDS -lt $deadline ] || die "timed out waiting for job $merge (state '$state')"
+    sleep 2
+done
+for f in "$work"/logs/shard-*.out; do
+    say "$(basename "$f"): $(grep -m1 '^shard ' "$f" || echo '?')"
+done
+say "merge log: $(tail -1 "$work"/logs/merge-*.out)"
+
+# --- compare ------------------------------------------------------------------------------
+ref_files=$(cd "$work/ref/out" && find . -type f -not -path '*/.beltrami-parts/*' | sort)
+got_files=$(cd "$work/sharded/out" && find . -type f -not -path '*/.beltrami-parts/*' | sort)
+[ "$ref_files" = "$got_files" ] || die "the merged outputs are other files than the reference's:
+$(diff <(echo "$ref_files") <(echo "$got_files"))"
+n=0
+while IFS= read -r f; do
+    cmp -s "$work/ref/out/$f" "$work/sharded/out/$f" || die "$f differs from the single-process run's"
+    n=$((n + 1))
+done <<<"$ref_files"
+[ "$n" -ge "$JOBS" ] || die "only $n output files"
+statuses=$(grep -o '"status": "[a-z_]*"' "$work/sharded/report.json" | sort | uniq -c | tr -s ' ')
+say "merged report: $statuses"
+say "OK: $n output files of $JOBS jobs from $TASKS array tasks + merge are byte-identical to the single-process run"

@@ -1,0 +1,553 @@
+//! Sharded runs (`beltrami run CONFIG --shard K/N`) and their merge (`beltrami merge`).
+//!
+//! A run's work is a list of **work units** ([`units`]), numbered from 0 in config order
+//! (after `--job` selection). Shard `K/N` runs the units whose index modulo `N` is
+//! `K − 1`, so `N` processes (a Slurm array) together run every unit once.
+//!
+//! A sharded run writes nothing final: each output of a unit goes to its **part file**
+//! ([`part_path`]: `<output's folder>/.beltrami-parts/<output's file name>`), and when
+//! the unit has finished, its **partial report** ([`part_report_path`]) records the
+//! unit's fingerprint ([`crate::job::fingerprint`]), each part's size and content hash,
+//! and the unit's run-report entry. Parts are keyed by the outputs, not by `K/N`, so a
+//! unit can be rerun alone, with any `N`. [`plan_merge`] checks that every unit has a
+//! current, complete partial report (same config, parameters, input files and
+//! encoding) and [`commit_merge`] copies the parts to the final outputs, all staged
+//! first and renamed into place only when every copy is complete
+//! ([`crate::io::atomic`]). The parts are kept, so a merge can be repeated.
+
+use std::fmt;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::io::atomic;
+use crate::io::config::JobSpec;
+use crate::job::{self, Fnv1a};
+use crate::report::{JobEntry, JobStatus};
+
+/// The hidden folder, beside a job's outputs, that holds their part files.
+pub const PARTS_DIR: &str = ".beltrami-parts";
+
+/// `format` of a partial report, so that other JSON files are not taken for one.
+pub const PART_FORMAT: &str = "beltrami-partial-report/1";
+
+/// Why a shard could not be parsed, a partial report written or a merge made.
+#[derive(Debug, thiserror::Error)]
+pub enum ShardError {
+    /// `--shard` is not two whole numbers `K/N`.
+    #[error("--shard: expected K/N with whole numbers 1 ≤ K ≤ N (e.g. 2/8), got '{text}'")]
+    Syntax {
+        /// What was given.
+        text: String,
+    },
+    /// `K` or `N` is out of range.
+    #[error("--shard {k}/{n}: {why}")]
+    Range {
+        /// The shard's number.
+        k: u64,
+        /// The shard count.
+        n: u64,
+        /// What is wrong.
+        why: &'static str,
+    },
+    /// A part file or partial report could not be read or written.
+    #[error("{}: {what}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What was being done.
+        what: &'static str,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Some units have no current, complete partial results; nothing was written.
+    #[error("{}", incomplete_message(problems, *units))]
+    Incomplete {
+        /// One entry per unit that cannot be merged.
+        problems: Vec<UnitProblem>,
+        /// Units in the merge.
+        units: usize,
+    },
+}
+
+fn incomplete_message(problems: &[UnitProblem], units: usize) -> String {
+    let mut s = format!(
+        "cannot merge: {} of {units} work units have no usable partial results (nothing written); run their shards (again):",
+        problems.len()
+    );
+    for p in problems {
+        s.push_str(&format!("\n  {p}"));
+    }
+    s
+}
+
+/// One shard of a run: the `k`-th (1-based) of `n`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This shard's number, 1 ≤ k ≤ n.
+    pub k: usize,
+    /// The number of shards.
+    pub n: usize,
+}
+
+impl FromStr for Shard {
+    type Err = ShardError;
+
+    /// Parses `K/N` (whitespace around the numbers allowed).
+    fn from_str(text: &str) -> Result<Shard, ShardError> {
+        let syntax = || ShardError::Syntax {
+            text: text.to_string(),
+        };
+        let (k, n) = text.split_once('/').ok_or_else(syntax)?;
+        let number = |s: &str| {
+            let s = s.trim();
+            if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(syntax());
+            }
+            s.parse::<u64>().map_err(|_| syntax())
+        };
+        let (k, n) = (number(k)?, number(n)?);
+        let range = |why| ShardError::Range { k, n, why };
+        if n == 0 {
+            return Err(range("N (the number of shards) must be at least 1"));
+        }
+        if k == 0 {
+            return Err(range("K counts from 1 (the first shard is 1/N)"));
+        }
+        if k > n {
+            return Err(range("K must not exceed N"));
+        }
+        let k = usize::try_from(k).map_err(|_| range("too large"))?;
+        let n = usize::try_from(n).map_err(|_| range("too large"))?;
+        Ok(Shard { k, n })
+    }
+}
+
+impl fmt::Display for Shard {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}", self.k, self.n)
+    }
+}
+
+impl Shard {
+    /// Whether this shard runs `unit`: its index modulo `n` is `k − 1`.
+    pub fn selects(&self, unit: &Unit) -> bool {
+        unit.index % self.n == self.k - 1
+    }
+}
+
+/// One work unit of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Unit {
+    /// Its 0-based index among the run's units (what `--shard` divides).
+    pub index: usize,
+    /// The job it belongs to: an index into the run's (selected) jobs.
+    pub job: usize,
+}
+
+/// The work units of a run over `jobs` (the config's jobs in config order, after `--job`
+/// selection), in order. Today a unit is one whole job.
+///
+/// This is the one place that enumerates units: when tiled jobs split into tiles, each
+/// tile becomes a unit here (and [`part_report_path`] gets a tile suffix), and
+/// `--shard` and `merge` follow.
+pub fn units(jobs: &[JobSpec]) -> Vec<Unit> {
+    (0..jobs.len()).map(|j| Unit { index: j, job: j }).collect()
+}
+
+/// The part file of the output `output`: `<its folder>/.beltrami-parts/<its file name>`.
+/// In the output's own folder's subfolder, so it lives on the same file system.
+pub fn part_path(output: &Path) -> PathBuf {
+    let dir = output.parent().unwrap_or(Path::new(""));
+    match output.file_name() {
+        Some(name) => dir.join(PARTS_DIR).join(name),
+        None => dir.join(PARTS_DIR).join("output"),
+    }
+}
+
+/// The partial report of the unit that is the job `spec`: beside the part file of its
+/// first output, `<first output's folder>/.beltrami-parts/<its file name>.unit.json`.
+pub fn part_report_path(spec: &JobSpec) -> PathBuf {
+    let first = job::output_paths(spec)
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| PathBuf::from(&spec.name));
+    let part = part_path(&first);
+    let mut name = part
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".unit.json");
+    part.with_file_name(name)
+}
+
+/// One part file, as its partial report records it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PartFile {
+    /// The final output it becomes.
+    pub output: PathBuf,
+    /// The part file.
+    pub part: PathBuf,
+    /// Its size in bytes.
+    pub bytes: u64,
+    /// FNV-1a 64 of its contents, hexadecimal.
+    pub hash: String,
+}
+
+/// What a sharded run records about one unit (`<…>.unit.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PartReport {
+    /// [`PART_FORMAT`].
+    pub format: String,
+    /// `beltrami` version that wrote it.
+    pub version: String,
+    /// The job's name.
+    pub job: String,
+    /// The unit's fingerprint ([`job::fingerprint`]): config, parameters, input files,
+    /// encoding and version.
+    pub fingerprint: String,
+    /// The shard that ran it (for people; merge does not need it).
+    pub shard: String,
+    /// The unit's outcome (`succeeded` or `failed`).
+    pub status: String,
+    /// Its part files (none when it failed).
+    pub parts: Vec<PartFile>,
+    /// Its run-report entry, with the part files as its outputs.
+    pub entry: serde_json::Value,
+}
+
+/// FNV-1a 64 of a file's bytes, and its size.
+fn hash_file(path: &Path) -> std::io::Result<(u64, String)> {
+    let mut file = std::fs::File::open(path)?;
+    let mut hash = Fnv1a::default();
+    let mut buffer = vec![0u8; 1 << 20];
+    let mut bytes = 0u64;
+    loop {
+        let n = file.read(&mut buffer)?;
+        if n == 0 {
+            break;
+        }
+        hash.write(&buffer[..n]);
+        bytes += n as u64;
+    }
+    Ok((bytes, format!("{:016x}", hash.0)))
+}
+
+/// Writes the partial report of the unit `spec` after its run in shard `shard` (atomically,
+/// after its part files are in place): its fingerprint, each part's size and hash (a
+/// succeeded unit), and `entry`. Returns the report's path.
+pub fn write_part_report(
+    spec: &JobSpec,
+    shard: Shard,
+    fingerprint: &str,
+    entry: &JobEntry,
+) -> Result<PathBuf, ShardError> {
+    let path = part_report_path(spec);
+    let mut parts = Vec::new();
+    if entry.status == JobStatus::Succeeded {
+        for output in job::output_paths(spec) {
+            let part = part_path(&output);
+            let (bytes, hash) = hash_file(&part).map_err(|source| ShardError::Io {
+                path: part.clone(),
+                what: "cannot read the part file just written",
+                source,
+            })?;
+            parts.push(PartFile {
+                output,
+                part,
+                bytes,
+                hash,
+            });
+        }
+    }
+    let report = PartReport {
+        format: PART_FORMAT.to_string(),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        job: spec.name.clone(),
+        fingerprint: fingerprint.to_string(),
+        shard: shard.to_string(),
+        status: entry.status.as_str().to_string(),
+        parts,
+        entry: serde_json::to_value(entry).map_err(|e| ShardError::Io {
+            path: path.clone(),
+            what: "cannot encode the partial report",
+            source: std::io::Error::other(e),
+        })?,
+    };
+    let io = |what, source| ShardError::Io {
+        path: path.clone(),
+        what,
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| io("cannot create the folder", e))?;
+    }
+    atomic::write_atomically(&path, |w| {
+        serde_json::to_writer_pretty(&mut *w, &report).map_err(std::io::Error::other)?;
+        w.write_all(b"\n")
+    })
+    .map_err(|e| io("cannot write the partial report", e))?;
+    Ok(path)
+}
+
+/// Why one unit cannot be merged.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnitProblem {
+    /// The unit's index.
+    pub unit: usize,
+    /// Its job.
+    pub job: String,
+    /// What is wrong (naming the file).
+    pub why: String,
+}
+
+impl fmt::Display for UnitProblem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "unit {} (job '{}'): {}", self.unit, self.job, self.why)
+    }
+}
+
+/// A unit whose partial results are complete and current.
+#[derive(Debug, Clone)]
+pub struct ReadyUnit {
+    /// The unit.
+    pub unit: Unit,
+    /// Its partial report.
+    pub report: PartReport,
+}
+
+/// Checks every unit of a run over `jobs` (as [`units`] enumerates them): each must have a
+/// partial report with the fingerprint the job has now (`ascii`: the `--ascii` flag, as
+/// for [`job::fingerprint`]), a succeeded status, and every output's part file present
+/// with the recorded size and hash. Reads the part files; writes nothing.
+///
+/// # Errors
+///
+/// [`ShardError::Incomplete`] listing every unit that is missing or unusable.
+pub fn plan_merge(jobs: &[JobSpec], ascii: bool) -> Result<Vec<ReadyUnit>, ShardError> {
+    let all = units(jobs);
+    let mut ready = Vec::new();
+    let mut problems = Vec::new();
+    for unit in &all {
+        let spec = &jobs[unit.job];
+        match check_unit(spec, ascii) {
+            Ok(report) => ready.push(ReadyUnit {
+                unit: *unit,
+                report,
+            }),
+            Err(why) => problems.push(UnitProblem {
+                unit: unit.index,
+                job: spec.name.clone(),
+                why,
+            }),
+        }
+    }
+    if problems.is_empty() {
+        Ok(ready)
+    } else {
+        Err(ShardError::Incomplete {
+            problems,
+            units: all.len(),
+        })
+    }
+}
+
+/// The partial report of `spec` if it is complete and current; else why not.
+fn check_unit(spec: &JobSpec, ascii: bool) -> Result<PartReport, String> {
+    let path = part_report_path(spec);
+    let text = match std::fs::read(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(format!("no partial report ({} is missing)", path.display()))
+        }
+        Err(e) => return Err(format!("{}: cannot read: {e}", path.display())),
+    };
+    let report: PartReport = serde_json::from_slice(&text)
+        .map_err(|e| format!("{}: not a partial report: {e}", path.display()))?;
+    if report.format != PART_FORMAT {
+        return Err(format!(
+            "{}: not a partial report of this format (format '{}', expected '{PART_FORMAT}')",
+            path.display(),
+            report.format
+        ));
+    }
+    if report.job != spec.name {
+        return Err(format!(
+            "{}: written for job '{}', not this job",
+            path.display(),
+            report.job
+        ));
+    }
+    if report.status != JobStatus::Succeeded.as_str() {
+        let error = report
+            .entry
+            .get("error")
+            .and_then(|e| e.as_str())
+            .unwrap_or("no error recorded");
+        return Err(format!(
+            "its last shard run ({}) {}: {error}",
+            report.shard, report.status
+        ));
+    }
+    if report.fingerprint != job::fingerprint(spec, ascii) {
+        return Err(format!(
+            "{}: made from a different config, parameters, input files, --ascii or beltrami version than the job has now",
+            path.display()
+        ));
+    }
+    let wanted = job::output_paths(spec);
+    let mut recorded: Vec<&Path> = report.parts.iter().map(|p| p.output.as_path()).collect();
+    let mut sorted: Vec<&Path> = wanted.iter().map(|p| p.as_path()).collect();
+    recorded.sort();
+    sorted.sort();
+    if recorded != sorted {
+        return Err(format!(
+            "{}: records other outputs than the job has now",
+            path.display()
+        ));
+    }
+    for p in &report.parts {
+        match hash_file(&p.part) {
+            Ok((bytes, hash)) if bytes == p.bytes && hash == p.hash => {}
+            Ok(_) => {
+                return Err(format!(
+                    "{}: differs from the part its partial report records (rewritten since?)",
+                    p.part.display()
+                ))
+            }
+            Err(e) => return Err(format!("{}: part file missing: {e}", p.part.display())),
+        }
+    }
+    Ok(report)
+}
+
+/// Copies the part files of `ready` to their final outputs: every copy is staged first
+/// (beside its output, checked against the recorded hash) and all are renamed into place
+/// only when all are complete. Returns the final run-report entries, in unit order: each
+/// unit's entry with its outputs (and its report's `outputs`) naming the final files.
+pub fn commit_merge(ready: &[ReadyUnit]) -> Result<Vec<serde_json::Value>, ShardError> {
+    let mut staged = Vec::new();
+    for r in ready {
+        for p in &r.report.parts {
+            staged.push(stage_copy(p)?);
+        }
+    }
+    for file in staged {
+        let path = file.destination().to_path_buf();
+        file.commit().map_err(|source| ShardError::Io {
+            path,
+            what: "cannot rename the merged output into place",
+            source,
+        })?;
+    }
+    let mut entries = Vec::new();
+    for r in ready {
+        let mut entry = r.report.entry.clone();
+        let mut outputs = Vec::new();
+        for p in &r.report.parts {
+            let bytes = std::fs::metadata(&p.output)
+                .map_err(|source| ShardError::Io {
+                    path: p.output.clone(),
+                    what: "cannot read the merged output",
+                    source,
+                })?
+                .len();
+            outputs.push(serde_json::json!({ "path": p.output, "bytes": bytes }));
+        }
+        if let Some(map) = entry.as_object_mut() {
+            map.insert("outputs".into(), serde_json::Value::Array(outputs));
+            if let Some(report) = map.get_mut("report").and_then(|r| r.as_object_mut()) {
+                if let Some(listed) = report.get_mut("outputs").and_then(|o| o.as_array_mut()) {
+                    for o in listed.iter_mut() {
+                        if let Some(p) = r.report.parts.iter().find(|p| {
+                            o.as_str().is_some_and(|s| Path::new(s) == p.part.as_path())
+                        }) {
+                            *o = serde_json::json!(p.output);
+                        }
+                    }
+                }
+            }
+        }
+        entries.push(entry);
+    }
+    Ok(entries)
+}
+
+/// Stages a copy of one part file at its output, failing if its bytes are not the
+/// recorded ones.
+fn stage_copy(p: &PartFile) -> Result<atomic::Staged, ShardError> {
+    let io = |path: &Path, what, source| ShardError::Io {
+        path: path.to_path_buf(),
+        what,
+        source,
+    };
+    let mut source =
+        std::fs::File::open(&p.part).map_err(|e| io(&p.part, "cannot open the part file", e))?;
+    atomic::stage(&p.output, |w| {
+        let mut hash = Fnv1a::default();
+        let mut buffer = vec![0u8; 1 << 20];
+        let mut bytes = 0u64;
+        loop {
+            let n = source.read(&mut buffer)?;
+            if n == 0 {
+                break;
+            }
+            hash.write(&buffer[..n]);
+            w.write_all(&buffer[..n])?;
+            bytes += n as u64;
+        }
+        if bytes != p.bytes || format!("{:016x}", hash.0) != p.hash {
+            return Err(std::io::Error::other(format!(
+                "{} changed while it was copied",
+                p.part.display()
+            )));
+        }
+        Ok(())
+    })
+    .map_err(|e| io(&p.output, "cannot write the merged output", e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_parse_and_validate() {
+        assert_eq!("2/5".parse::<Shard>().unwrap(), Shard { k: 2, n: 5 });
+        assert_eq!(" 1 / 1 ".parse::<Shard>().unwrap(), Shard { k: 1, n: 1 });
+        for (text, fragment) in [
+            ("0/3", "K counts from 1"),
+            ("4/3", "must not exceed N"),
+            ("1/0", "at least 1"),
+            ("a/b", "expected K/N"),
+            ("3", "expected K/N"),
+            ("-1/3", "expected K/N"),
+            ("1/2/3", "expected K/N"),
+            ("1.5/3", "expected K/N"),
+        ] {
+            let e = text.parse::<Shard>().unwrap_err().to_string();
+            assert!(e.contains(fragment), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn every_unit_runs_in_exactly_one_shard() {
+        let units: Vec<Unit> = (0..7).map(|i| Unit { index: i, job: i }).collect();
+        for n in 1..=9 {
+            for u in &units {
+                let hits = (1..=n).filter(|&k| Shard { k, n }.selects(u)).count();
+                assert_eq!(hits, 1, "unit {} with {n} shards", u.index);
+            }
+        }
+    }
+
+    #[test]
+    fn parts_live_beside_their_outputs() {
+        assert_eq!(
+            part_path(Path::new("/o/a/denoised.ply")),
+            PathBuf::from("/o/a/.beltrami-parts/denoised.ply")
+        );
+    }
+}
