@@ -124,8 +124,9 @@ say "work folder $work"
 
 # The same config in two trees of the same depth, so paths relative to the config match:
 # ref/ for the single-process run, sharded/ for the array.
-scans_of() { # the scans: lines of a synth set, with paths relative to a tree's config
-    sed -n '/^ *- /p' "$work/$1/set.yaml" | sed "s#path: *\"\?\([^,\"}]*\)\"\?#path: ../$1/\1#"
+scans_of() { # the scans of a synth set's job, with paths relative to a tree's config
+    awk -v set="$1" '/^    denoise:/ { on = 0 } on { sub(/path: /, "path: ../" set "/"); print } /^    scans:/ { on = 1 }' \
+        "$work/$1/set.yaml"
 }
 write_batch() {
     local tree=$work/$1
