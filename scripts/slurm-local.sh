@@ -160,7 +160,7 @@ cat >"$work/shard.sbatch" <<EOF
 #SBATCH --output=$work/logs/shard-%A_%a.out
 set -euo pipefail
 exec "$bin" run "$work/sharded/batch.yaml" \\
-    --shard "\$SLURM_ARRAY_TASK_ID/\$SLURM_ARRAY_TASK_COUNT" \\
+    --shard "\$SLURM_ARRAY_TASK_ID/\${SHARDS:-\$SLURM_ARRAY_TASK_COUNT}" \\
     --threads "\${SLURM_CPUS_PER_TASK:-1}" \\
     --report "$work/logs/shard-\$SLURM_ARRAY_TASK_ID.json"
 EOF
@@ -180,39 +180,62 @@ merge=${merge%%;*}
 say "submitted array job $array ($TASKS tasks) and merge job $merge (afterok:$array)"
 
 job_state() { scontrol show job "$1" 2>/dev/null | sed -n 's/.*JobState=\([A-Z_]*\).*/\1/p' | head -1; }
-deadline=$((SECONDS + 900))
-while :; do
-    state=$(job_state "$merge")
-    case "$state" in
-        COMPLETED) break ;;
-        FAILED|CANCELLED|TIMEOUT|NODE_FAIL|OUT_OF_MEMORY|BOOT_FAIL|DEADLINE)
-            cat "$work"/logs/*.out >&2 || true
-            die "merge job $merge ended $state" ;;
-        PENDING)
-            if scontrol show job "$merge" | grep -q 'Reason=DependencyNeverSatisfied'; then
+wait_for() { # waits until job $1 completes; fails if it or a job it depends on fails
+    local deadline=$((SECONDS + 900)) state
+    while :; do
+        state=$(job_state "$1")
+        case "$state" in
+            COMPLETED) return 0 ;;
+            FAILED|CANCELLED|TIMEOUT|NODE_FAIL|OUT_OF_MEMORY|BOOT_FAIL|DEADLINE)
                 cat "$work"/logs/*.out >&2 || true
-                die "a shard task failed: the merge's dependency can never be satisfied"
-            fi ;;
-    esac
-    [ $SECONDS -lt $deadline ] || die "timed out waiting for job $merge (state '$state')"
-    sleep 2
-done
+                die "job $1 ended $state" ;;
+            PENDING)
+                if scontrol show job "$1" | grep -q 'Reason=DependencyNeverSatisfied'; then
+                    cat "$work"/logs/*.out >&2 || true
+                    die "a shard task failed: the dependency of job $1 can never be satisfied"
+                fi ;;
+        esac
+        [ $SECONDS -lt $deadline ] || die "timed out waiting for job $1 (state '$state')"
+        sleep 2
+    done
+}
+wait_for "$merge"
 for f in "$work"/logs/shard-*.out; do
     say "$(basename "$f"): $(grep -m1 '^shard ' "$f" || echo '?')"
 done
 say "merge log: $(tail -1 "$work"/logs/merge-*.out)"
 
 # --- compare ------------------------------------------------------------------------------
-ref_files=$(cd "$work/ref/out" && find . -type f -not -path '*/.beltrami-parts/*' | sort)
-got_files=$(cd "$work/sharded/out" && find . -type f -not -path '*/.beltrami-parts/*' | sort)
-[ "$ref_files" = "$got_files" ] || die "the merged outputs are other files than the reference's:
+compare() {
+    local ref_files got_files n=0 f
+    ref_files=$(cd "$work/ref/out" && find . -type f -not -path '*/.beltrami-parts/*' | sort)
+    got_files=$(cd "$work/sharded/out" && find . -type f -not -path '*/.beltrami-parts/*' | sort)
+    [ "$ref_files" = "$got_files" ] || die "the merged outputs are other files than the reference's:
 $(diff <(echo "$ref_files") <(echo "$got_files"))"
-n=0
-while IFS= read -r f; do
-    cmp -s "$work/ref/out/$f" "$work/sharded/out/$f" || die "$f differs from the single-process run's"
-    n=$((n + 1))
-done <<<"$ref_files"
-[ "$n" -ge "$JOBS" ] || die "only $n output files"
-statuses=$(grep -o '"status": "[a-z_]*"' "$work/sharded/report.json" | sort | uniq -c | tr -s ' ')
-say "merged report: $statuses"
-say "OK: $n output files of $JOBS jobs from $TASKS array tasks + merge are byte-identical to the single-process run"
+    while IFS= read -r f; do
+        cmp -s "$work/ref/out/$f" "$work/sharded/out/$f" || die "$f differs from the single-process run's"
+        n=$((n + 1))
+    done <<<"$ref_files"
+    [ "$n" -ge "$JOBS" ] || die "only $n output files"
+    statuses=$(grep -o '"status": "[a-z_]*"' "$work/sharded/report.json" | sort | uniq -c | tr -s ' ')
+    say "merged report: $statuses"
+    say "OK: $n output files of $JOBS jobs from $TASKS array tasks + merge are byte-identical to the single-process run"
+}
+compare
+
+# --- rerun one task (docs/cluster.md, "Rerunning a failed task") --------------------------
+# Lose task 2's work (its units' partial reports), see merge refuse, rerun task 2 alone.
+find "$work/sharded/out/job1" -name '*.unit.json' -delete
+if "$bin" merge "$work/sharded/batch.yaml" 2>"$work/logs/refused.txt"; then
+    die "merge succeeded with job1's partial results missing"
+fi
+grep -q "unit 1 (job 'job1')" "$work/logs/refused.txt" || die "merge did not name the missing unit: $(cat "$work/logs/refused.txt")"
+say "merge refused as it should: $(sed -n 2p "$work/logs/refused.txt" | sed 's/^ *//')"
+rerun=$(sbatch --parsable --array=2 --export=ALL,SHARDS="$TASKS" "$work/shard.sbatch")
+rerun=${rerun%%;*}
+merge=$(sbatch --parsable --dependency=afterok:"$rerun" "$work/merge.sbatch")
+merge=${merge%%;*}
+say "resubmitted task 2 of $TASKS as job $rerun, merge job $merge"
+wait_for "$merge"
+say "rerun log: $(grep -m1 '^shard ' "$work/logs/shard-${rerun}_2.out")"
+compare
