@@ -1341,7 +1341,8 @@ fn stage_formats(
                 },
             })
             .collect();
-        let (file, n) = e57::stage_e57(&dest(path), &out).map_err(|e| JobError::E57(Box::new(e)))?;
+        let (file, n) =
+            e57::stage_e57(&dest(path), &out).map_err(|e| JobError::E57(Box::new(e)))?;
         notes.extend(n);
         staged.push(file);
     }

@@ -461,9 +461,11 @@ pub fn commit_merge(ready: &[ReadyUnit]) -> Result<Vec<serde_json::Value>, Shard
             if let Some(report) = map.get_mut("report").and_then(|r| r.as_object_mut()) {
                 if let Some(listed) = report.get_mut("outputs").and_then(|o| o.as_array_mut()) {
                     for o in listed.iter_mut() {
-                        if let Some(p) = r.report.parts.iter().find(|p| {
-                            o.as_str().is_some_and(|s| Path::new(s) == p.part.as_path())
-                        }) {
+                        if let Some(p) =
+                            r.report.parts.iter().find(|p| {
+                                o.as_str().is_some_and(|s| Path::new(s) == p.part.as_path())
+                            })
+                        {
                             *o = serde_json::json!(p.output);
                         }
                     }

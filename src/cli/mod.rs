@@ -273,7 +273,10 @@ fn run(a: RunArgs) -> Result<i32> {
             .map(|u| u.job)
             .collect();
         if !a.common.quiet {
-            let names: Vec<String> = mine.iter().map(|&j| format!("'{}'", jobs[j].name)).collect();
+            let names: Vec<String> = mine
+                .iter()
+                .map(|&j| format!("'{}'", jobs[j].name))
+                .collect();
             say!(
                 "shard {s}: {} of {} work units{}{}",
                 mine.len(),
@@ -500,7 +503,8 @@ fn run_jobs(
                 }
             }
         };
-        if let (Some(s), JobStatus::Succeeded | JobStatus::Failed) = (shard, report.jobs[i].status) {
+        if let (Some(s), JobStatus::Succeeded | JobStatus::Failed) = (shard, report.jobs[i].status)
+        {
             let fingerprint = report.jobs[i].fingerprint.clone().unwrap_or_default();
             if let Err(e) = shard::write_part_report(spec, s, &fingerprint, &report.jobs[i]) {
                 let msg = format!("{:#}", anyhow::Error::new(e));

@@ -19,13 +19,40 @@ fn batch(dir: &Path, scans: &str, tree: &str) -> PathBuf {
     let root = dir.join(tree);
     std::fs::create_dir_all(&root).unwrap();
     let scans = scans.replace("path: view", "path: ../view");
-    let yaml = format!(
-        "version: 1\nparams:\n  noise_sigma: 0.01\n  flow: {{ iterations: 2 }}\njobs:\n\
-  - name: j0\n    scans:\n{scans}    output: {{ merged: out/j0/denoised.ply, per_scan_dir: out/j0/scans }}\n\
-  - name: j1\n    params: {{ flow: {{ iterations: 1 }} }}\n    scans:\n{scans}    denoise: [0, 2]\n    output: {{ per_scan_dir: out/j1 }}\n\
-  - name: j2\n    scans:\n{scans}    output: {{ merged: out/j2.ply, ascii: true }}\n\
-  - name: j3\n    params: {{ registration: rigid }}\n    scans:\n{scans}    output: {{ merged: out/j3/denoised.ply, poses: out/j3/poses.yaml }}\n"
+    let mut yaml = String::from(
+        "version: 1\nparams:\n  noise_sigma: 0.01\n  flow: { iterations: 2 }\njobs:\n",
     );
+    for (name, params, denoise, output) in [
+        (
+            "j0",
+            "",
+            "",
+            "merged: out/j0/denoised.ply, per_scan_dir: out/j0/scans",
+        ),
+        (
+            "j1",
+            "{ flow: { iterations: 1 } }",
+            "[0, 2]",
+            "per_scan_dir: out/j1",
+        ),
+        ("j2", "", "", "merged: out/j2.ply, ascii: true"),
+        (
+            "j3",
+            "{ registration: rigid }",
+            "",
+            "merged: out/j3/denoised.ply, poses: out/j3/poses.yaml",
+        ),
+    ] {
+        yaml.push_str(&format!("  - name: {name}\n"));
+        if !params.is_empty() {
+            yaml.push_str(&format!("    params: {params}\n"));
+        }
+        yaml.push_str(&format!("    scans:\n{scans}"));
+        if !denoise.is_empty() {
+            yaml.push_str(&format!("    denoise: {denoise}\n"));
+        }
+        yaml.push_str(&format!("    output: {{ {output} }}\n"));
+    }
     let cfg = root.join("batch.yaml");
     std::fs::write(&cfg, yaml).unwrap();
     cfg
@@ -63,7 +90,13 @@ fn ok(args: &[&str]) -> std::process::Output {
 fn assert_same_tree(expected: &Path, got: &Path) {
     let a = final_files(expected);
     let b = final_files(got);
-    assert_eq!(a, b, "{} and {} hold other files", expected.display(), got.display());
+    assert_eq!(
+        a,
+        b,
+        "{} and {} hold other files",
+        expected.display(),
+        got.display()
+    );
     assert!(a.len() >= 8, "{a:?}");
     for f in &a {
         assert!(
@@ -101,7 +134,14 @@ fn shards_then_merge_give_the_bytes_of_one_plain_run() {
         // The final report is a run report: `--skip-existing` skips every job.
         let again = cfg.parent().unwrap().join("again.json");
         std::fs::copy(&report, &again).unwrap();
-        ok(&["run", s(&cfg), "--report", s(&again), "--skip-existing", "--quiet"]);
+        ok(&[
+            "run",
+            s(&cfg),
+            "--report",
+            s(&again),
+            "--skip-existing",
+            "--quiet",
+        ]);
         let json: serde_json::Value = serde_json::from_slice(&bytes(&again)).unwrap();
         let statuses: Vec<&str> = json["jobs"]
             .as_array()
@@ -128,7 +168,10 @@ fn merge_refuses_missing_or_foreign_units_and_can_be_repeated() {
     assert_eq!(refused.status.code(), Some(1), "{}", stderr(&refused));
     let msg = stderr(&refused);
     assert!(msg.contains("1 of 4 work units"), "{msg}");
-    assert!(msg.contains("unit 1 (job 'j1'): no partial report"), "{msg}");
+    assert!(
+        msg.contains("unit 1 (job 'j1'): no partial report"),
+        "{msg}"
+    );
     assert!(!msg.contains("'j0'") && !msg.contains("'j3'"), "{msg}");
     assert!(final_files(&out).is_empty(), "{:?}", final_files(&out));
     assert!(!report.exists());
@@ -139,7 +182,8 @@ fn merge_refuses_missing_or_foreign_units_and_can_be_repeated() {
         .into_iter()
         .map(|f| (f.clone(), bytes(&out.join(&f))))
         .collect();
-    let jobs = |p: &Path| serde_json::from_slice::<serde_json::Value>(&bytes(p)).unwrap()["jobs"].clone();
+    let jobs =
+        |p: &Path| serde_json::from_slice::<serde_json::Value>(&bytes(p)).unwrap()["jobs"].clone();
     let first_jobs = jobs(&report);
     ok(&["merge", s(&cfg), "--report", s(&report), "--quiet"]);
     let second: Vec<(PathBuf, Vec<u8>)> = final_files(&out)
@@ -151,23 +195,41 @@ fn merge_refuses_missing_or_foreign_units_and_can_be_repeated() {
     assert_eq!(first_jobs[2]["outputs"][0]["path"], s(&out.join("j2.ply")));
     // Parts from another config: change job j3's parameters and merge refuses j3 alone.
     let text = std::fs::read_to_string(&cfg).unwrap();
-    std::fs::write(&cfg, text.replace("registration: rigid", "registration: off")).unwrap();
+    std::fs::write(
+        &cfg,
+        text.replace("registration: rigid", "registration: off"),
+    )
+    .unwrap();
     let refused = beltrami(&["merge", s(&cfg)]);
     assert_eq!(refused.status.code(), Some(1));
     let msg = stderr(&refused);
     assert!(msg.contains("unit 3 (job 'j3')"), "{msg}");
     assert!(msg.contains("different config"), "{msg}");
     assert!(msg.contains("1 of 4 work units"), "{msg}");
-    assert!(first == final_files(&out).into_iter().map(|f| (f.clone(), bytes(&out.join(&f)))).collect::<Vec<_>>());
+    assert!(
+        first
+            == final_files(&out)
+                .into_iter()
+                .map(|f| (f.clone(), bytes(&out.join(&f))))
+                .collect::<Vec<_>>()
+    );
     // A part changed after its partial report: refused.
     std::fs::write(&cfg, text).unwrap();
-    let part = out.join("j2.ply").parent().unwrap().join(".beltrami-parts/j2.ply");
+    let part = out
+        .join("j2.ply")
+        .parent()
+        .unwrap()
+        .join(".beltrami-parts/j2.ply");
     let mut changed = bytes(&part);
     changed.push(b'\n');
     std::fs::write(&part, changed).unwrap();
     let refused = beltrami(&["merge", s(&cfg)]);
     assert_eq!(refused.status.code(), Some(1));
-    assert!(stderr(&refused).contains("unit 2 (job 'j2')"), "{}", stderr(&refused));
+    assert!(
+        stderr(&refused).contains("unit 2 (job 'j2')"),
+        "{}",
+        stderr(&refused)
+    );
 }
 
 #[test]
@@ -183,7 +245,10 @@ fn bad_shard_values_are_refused_clearly() {
         let out = beltrami(&["run", s(&set.config), "--shard", value]);
         assert_eq!(out.status.code(), Some(2), "{value}");
         let msg = stderr(&out);
-        assert!(msg.contains(fragment) && msg.contains("--shard"), "{value}: {msg}");
+        assert!(
+            msg.contains(fragment) && msg.contains("--shard"),
+            "{value}: {msg}"
+        );
     }
     assert!(!set.dir.path().join("out").exists());
 }
