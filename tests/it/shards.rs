@@ -252,3 +252,38 @@ fn bad_shard_values_are_refused_clearly() {
     }
     assert!(!set.dir.path().join("out").exists());
 }
+
+#[test]
+fn a_failed_unit_blocks_the_merge_until_it_is_rerun_alone() {
+    let set = synth_set(SPHERE, 0.01, 3, 20, 8, "");
+    let scans = scan_lines(&set);
+    let dir = set.dir.path();
+    let cfg = batch(dir, &scans, "f");
+    // Job j1 reads a scan that is not there yet: its unit fails in its shard.
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let (head, tail) = text.split_once("  - name: j1").unwrap();
+    let tail = tail.replacen("path: ../view0.ply", "path: ../late.ply", 1);
+    std::fs::write(&cfg, format!("{head}  - name: j1{tail}")).unwrap();
+    let failed = beltrami(&["run", s(&cfg), "--shard", "1/1", "--quiet"]);
+    assert_eq!(failed.status.code(), Some(1), "{}", stderr(&failed));
+    let refused = beltrami(&["merge", s(&cfg)]);
+    assert_eq!(refused.status.code(), Some(1));
+    let msg = stderr(&refused);
+    assert!(msg.contains("1 of 4 work units"), "{msg}");
+    assert!(
+        msg.contains("unit 1 (job 'j1'): its last shard run (1/1) failed"),
+        "{msg}"
+    );
+    assert!(msg.contains("late.ply"), "{msg}");
+    assert!(final_files(&dir.join("f/out")).is_empty());
+    // Provide the scan and rerun only the shard that holds unit 1 (of any N: 2/3 here).
+    std::fs::copy(dir.join("view0.ply"), dir.join("late.ply")).unwrap();
+    let rerun = ok(&["run", s(&cfg), "--shard", "2/3"]);
+    assert!(
+        stderr(&rerun).contains("shard 2/3: 1 of 4 work units: jobs 'j1'"),
+        "{}",
+        stderr(&rerun)
+    );
+    ok(&["merge", s(&cfg), "--quiet"]);
+    assert!(dir.join("f/out/j1/view2.ply").is_file());
+}
