@@ -38,12 +38,47 @@ pub const MAX_LEVERAGE: f64 = 1.0;
 /// within the bound. `scale` (about the neighbourhood radius) normalises the
 /// coordinates.
 pub fn centre_height(xs: &[f64], ys: &[f64], hs: &[f64], scale: f64) -> Option<f64> {
-    match quadric_fit(xs, ys, hs, scale, None)? {
-        Fit { height, leverage } if leverage <= MAX_LEVERAGE => Some(height),
-        _ => plane_fit(xs, ys, hs, scale)
+    bounded(quadric_fit(xs, ys, hs, scale, None)?, || {
+        plane_fit(xs, ys, hs, scale)
+    })
+}
+
+/// The quadric's height where its leverage is within [`MAX_LEVERAGE`], else the plane's
+/// (`plane`, fitted only then) where that one's is.
+fn bounded(quadric: Fit, plane: impl FnOnce() -> Option<Fit>) -> Option<f64> {
+    if quadric.leverage <= MAX_LEVERAGE {
+        Some(quadric.height)
+    } else {
+        plane()
             .filter(|f| f.leverage <= MAX_LEVERAGE)
-            .map(|f| f.height),
+            .map(|f| f.height)
     }
+}
+
+/// Which quadrants around the origin hold a sample (a sample at the origin holds none).
+#[derive(Default)]
+struct Quadrants([bool; 4]);
+
+impl Quadrants {
+    fn add(&mut self, x: f64, y: f64) {
+        if x != 0.0 || y != 0.0 {
+            self.0[usize::from(x < 0.0) * 2 + usize::from(y < 0.0)] = true;
+        }
+    }
+
+    fn all(&self) -> bool {
+        self.0.iter().all(|&q| q)
+    }
+}
+
+/// Whether the first `dim` diagonal entries of a Cholesky factor `l` keep a ratio
+/// (min / max) above [`MIN_CONDITION`].
+fn well_conditioned(l: &Matrix6<f64>, dim: usize) -> bool {
+    let diag = (0..dim).map(|i| l[(i, i)]);
+    let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
+        (lo.min(d), hi.max(d))
+    });
+    !(lo.is_nan() || lo <= MIN_CONDITION * hi)
 }
 
 /// The quadric's centre height under the sample and conditioning guards only (no
@@ -91,32 +126,22 @@ fn guarded_cholesky(
     inv: f64,
     skip: Option<usize>,
 ) -> Option<nalgebra::Cholesky<f64, nalgebra::U6>> {
-    let mut quadrants = [false; 4];
+    let mut quadrants = Quadrants::default();
     let mut ata = Matrix6::<f64>::zeros();
     for i in 0..xs.len() {
         if Some(i) == skip {
             continue;
         }
         let (x, y) = (xs[i] * inv, ys[i] * inv);
-        if x != 0.0 || y != 0.0 {
-            quadrants[usize::from(x < 0.0) * 2 + usize::from(y < 0.0)] = true;
-        }
+        quadrants.add(x, y);
         let phi = basis(x, y);
         ata += phi * phi.transpose();
     }
-    if !quadrants.iter().all(|&q| q) {
+    if !quadrants.all() {
         return None;
     }
     let chol = ata.cholesky()?;
-    let l = chol.l_dirty();
-    let diag = (0..6).map(|i| l[(i, i)]);
-    let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
-        (lo.min(d), hi.max(d))
-    });
-    if lo.is_nan() || lo <= MIN_CONDITION * hi {
-        return None;
-    }
-    Some(chol)
+    well_conditioned(chol.l_dirty(), 6).then_some(chol)
 }
 
 /// As [`centre_height`] with a weight `wᵢ ∈ (0, 1]` per sample (weighted least squares):
@@ -135,7 +160,7 @@ pub fn centre_height_weighted(
     }
     let inv = 1.0 / scale;
     let fit = |dim: usize| -> Option<Fit> {
-        let mut quadrants = [false; 4];
+        let mut quadrants = Quadrants::default();
         let mut ata = Matrix6::<f64>::zeros();
         let mut atb = Vector6::<f64>::zeros();
         let mut n = 0usize;
@@ -144,9 +169,7 @@ pub fn centre_height_weighted(
             let w = ws[i];
             if w >= QUADRANT_WEIGHT {
                 n += 1;
-                if x != 0.0 || y != 0.0 {
-                    quadrants[usize::from(x < 0.0) * 2 + usize::from(y < 0.0)] = true;
-                }
+                quadrants.add(x, y);
             }
             let mut phi = basis(x, y);
             for k in dim..6 {
@@ -155,19 +178,14 @@ pub fn centre_height_weighted(
             ata += w * phi * phi.transpose();
             atb += w * phi * (hs[i] * inv);
         }
-        if n < MIN_SAMPLES || !quadrants.iter().all(|&q| q) {
+        if n < MIN_SAMPLES || !quadrants.all() {
             return None;
         }
         for k in dim..6 {
             ata[(k, k)] = 1.0;
         }
         let chol = ata.cholesky()?;
-        let l = chol.l_dirty();
-        let diag = (0..dim).map(|i| l[(i, i)]);
-        let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
-            (lo.min(d), hi.max(d))
-        });
-        if lo.is_nan() || lo <= MIN_CONDITION * hi {
+        if !well_conditioned(chol.l_dirty(), dim) {
             return None;
         }
         let height = chol.solve(&atb)[0] * scale;
@@ -183,12 +201,7 @@ pub fn centre_height_weighted(
         }
         height.is_finite().then_some(Fit { height, leverage })
     };
-    match fit(6)? {
-        Fit { height, leverage } if leverage <= MAX_LEVERAGE => Some(height),
-        _ => fit(3)
-            .filter(|f| f.leverage <= MAX_LEVERAGE)
-            .map(|f| f.height),
-    }
+    bounded(fit(6)?, || fit(3))
 }
 
 /// Smallest weight at which a sample counts for [`centre_height_weighted`]'s sample and
