@@ -220,16 +220,21 @@ pub struct PartReport {
 
 /// FNV-1a 64 of a file's bytes, and its size.
 fn hash_file(path: &Path) -> std::io::Result<(u64, String)> {
-    let mut file = std::fs::File::open(path)?;
+    copy_hashed(&mut std::fs::File::open(path)?, &mut std::io::sink())
+}
+
+/// Copies `source` to `sink`: the size of what it copied and its FNV-1a 64 hash.
+fn copy_hashed(source: &mut impl Read, sink: &mut impl Write) -> std::io::Result<(u64, String)> {
     let mut hash = Fnv1a::default();
     let mut buffer = vec![0u8; 1 << 20];
     let mut bytes = 0u64;
     loop {
-        let n = file.read(&mut buffer)?;
+        let n = source.read(&mut buffer)?;
         if n == 0 {
             break;
         }
         hash.write(&buffer[..n]);
+        sink.write_all(&buffer[..n])?;
         bytes += n as u64;
     }
     Ok((bytes, format!("{:016x}", hash.0)))
@@ -488,19 +493,8 @@ fn stage_copy(p: &PartFile) -> Result<atomic::Staged, ShardError> {
     let mut source =
         std::fs::File::open(&p.part).map_err(|e| io(&p.part, "cannot open the part file", e))?;
     atomic::stage(&p.output, |w| {
-        let mut hash = Fnv1a::default();
-        let mut buffer = vec![0u8; 1 << 20];
-        let mut bytes = 0u64;
-        loop {
-            let n = source.read(&mut buffer)?;
-            if n == 0 {
-                break;
-            }
-            hash.write(&buffer[..n]);
-            w.write_all(&buffer[..n])?;
-            bytes += n as u64;
-        }
-        if bytes != p.bytes || format!("{:016x}", hash.0) != p.hash {
+        let (bytes, hash) = copy_hashed(&mut source, w)?;
+        if bytes != p.bytes || hash != p.hash {
             return Err(std::io::Error::other(format!(
                 "{} changed while it was copied",
                 p.part.display()

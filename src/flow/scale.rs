@@ -11,10 +11,11 @@
 //! the bias left. The rule runs only where the neighbours' normals spread by more than
 //! [`GATE_DEGREES`] from the point's ([`gated`]), and never below `r_kmin` (Eq. 8's floor:
 //! about `k_min` samples per scan; at a fold gentler than a crease seen by more than two
-//! channels, about `2 k_min` samples over all of them, [`floor`]): without the gate, on smooth shapes it shrank radii
-//! from noise (torus, 5 views, 1 %: RMS ÷ noisy 0.147 → 0.171 at κ 0.05); without the
-//! floor, on sparse scans where R is `r_kmin` it left too few samples per scan (ridges
-//! of wavelength 2R: RMS +30 %). `docs/algorithm.md`, "Relief finer than R".
+//! channels, about `2 k_min` samples over all of them, [`floor`]): without the gate, on
+//! smooth shapes it shrank radii from noise (torus, 5 views, 1 %: RMS ÷ noisy 0.147 →
+//! 0.171 at κ 0.05); without the floor, on sparse scans where R is `r_kmin` it left too
+//! few samples per scan (ridges of wavelength 2R: RMS +30 %). `docs/algorithm.md`,
+//! "Relief finer than R".
 
 use crate::quadric;
 use nalgebra::Vector3;
