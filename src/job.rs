@@ -26,6 +26,7 @@ use crate::params::{NonFinitePolicy, Params, RegistrationMode};
 use crate::pipeline::{self, DenoiseReport, IterationStats, Observer, ScanInput};
 use crate::resources::{self, Budget, BudgetSource, MemoryEstimate, ScanCounts};
 use crate::scanset::Pose;
+use crate::tiles::{self, TileReport, TilesReport};
 
 /// Why a job failed.
 #[derive(Debug, thiserror::Error)]
@@ -204,6 +205,9 @@ pub struct JobReport {
     /// (for the visual report; never serialised).
     #[serde(skip)]
     pub points: Option<Box<JobPoints>>,
+    /// A tiled job's tiles (`tiles:`): halo, and per tile its points, time and memory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tiles: Option<TilesReport>,
 }
 
 /// Per-point data of a finished job, for the visual report: per target scan (in
@@ -853,7 +857,12 @@ pub fn run_job_with(
         inner: observer,
         cancel: options.cancel,
     };
-    let mut outcome = match pipeline::denoise(&inputs, &spec.targets, &spec.params, &watch) {
+    let denoised = match spec.tiles {
+        None => pipeline::denoise(&inputs, &spec.targets, &spec.params, &watch).map(|o| (o, None)),
+        Some(t) => denoise_tiled(&inputs, spec, t.size, &memory, observer, &watch)
+            .map(|(o, r)| (o, Some(r))),
+    };
+    let (mut outcome, tiles) = match denoised {
         Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
         other => other?,
     };
@@ -1034,7 +1043,70 @@ pub fn run_job_with(
         poses: poses_output,
         notes,
         points,
+        tiles,
     })
+}
+
+/// Denoises a tiled job ([`crate::tiles`]): the planning pass, then every tile in turn
+/// (each tile's flow in parallel), each with its memory estimated first.
+fn denoise_tiled(
+    inputs: &[ScanInput<'_>],
+    spec: &JobSpec,
+    size: f64,
+    memory: &MemoryCheck,
+    observer: &dyn Observer,
+    watch: &dyn Observer,
+) -> Result<(pipeline::Outcome, TilesReport), pipeline::PipelineError> {
+    observer.phase("planning the tiles");
+    let clock = Instant::now();
+    let mut plan = pipeline::plan(inputs, &spec.targets, &spec.params, watch)?;
+    let layout = tiles::layout(plan.input_positions(), size);
+    let buckets = tiles::StartBuckets::new(plan.rows(), size, |t| plan.start_position(t));
+    let halo = plan.halo();
+    let plan_s = clock.elapsed().as_secs_f64();
+    let all_points: u64 = inputs.iter().map(|s| s.points.len() as u64).sum();
+    let mut results = Vec::with_capacity(layout.len());
+    let mut reports = Vec::with_capacity(layout.len());
+    for (index, (cell, interior)) in layout.cells.iter().zip(&layout.interior).enumerate() {
+        let (rows, mask) =
+            buckets.tile_rows(*cell, interior, halo.width, |t| plan.start_position(t));
+        let estimated_bytes = resources::tile_bytes(
+            rows.len() as u64,
+            memory.estimate.max_entries_per_point,
+            inputs.len() as u64,
+            all_points,
+        );
+        observer.phase(&format!(
+            "tile {}/{}: {} + {} halo points",
+            index + 1,
+            layout.len(),
+            interior.len(),
+            rows.len() - interior.len()
+        ));
+        let result = plan.run_tile(&rows, &mask, watch)?;
+        reports.push(TileReport {
+            index,
+            cell: *cell,
+            interior: interior.len(),
+            halo: rows.len() - interior.len(),
+            seconds: result.lists_s + result.flow_s,
+            estimated_bytes,
+            peak_rss_bytes: resources::peak_rss_bytes(),
+        });
+        results.push(result);
+    }
+    let outcome = plan
+        .outcome(inputs, &spec.targets, &results)
+        .map_err(|e| pipeline::PipelineError::Tiles(e.to_string()))?;
+    Ok((
+        outcome,
+        TilesReport {
+            size,
+            halo,
+            plan_s,
+            tiles: reports,
+        },
+    ))
 }
 
 /// The pose after the rigid correction `m` of the registration, which moved the scan's
@@ -1626,6 +1698,7 @@ mod tests {
             },
             params: crate::params::Params::default(),
             notes: Vec::new(),
+            tiles: None,
         };
         let a = fingerprint(&spec, false);
         assert_eq!(a, fingerprint(&spec, false));

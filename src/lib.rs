@@ -50,3 +50,4 @@ pub mod scanset;
 pub mod shard;
 pub mod synth;
 pub mod synthetic;
+pub mod tiles;

@@ -108,6 +108,21 @@ pub enum PipelineError {
     /// `noise_sigma: auto` found no neighbourhood to estimate from.
     #[error("could not estimate noise_sigma: no neighbourhood admitted a fit; give noise_sigma explicitly")]
     SigmaEstimate,
+    /// A tiled job's tiles did not fit together (a bug, not an input problem).
+    #[error("tiles: {0}")]
+    Tiles(String),
+}
+
+/// The sums behind an iteration's means, over the rows it counted: `mean_abs_delta` is
+/// `delta / moved`, `mean_channels` is `channels / rows`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct StatSums {
+    /// Σ |δ| over the points that moved.
+    pub delta: f64,
+    /// Σ channels taking part.
+    pub channels: usize,
+    /// Points counted.
+    pub rows: usize,
 }
 
 /// What happened in one iteration.
@@ -293,12 +308,107 @@ struct Setup {
     timings: PhaseTimings,
 }
 
+/// What [`setup`] computes over the whole job before the neighbour lists: everything a
+/// tile of a tiled job takes from the planning pass ([`plan`]).
+struct Globals {
+    sigma: f64,
+    input_inter_scan: Option<InterScan>,
+    noiseless: bool,
+    disagreement: f64,
+    registration: Option<RegistrationReport>,
+    sigma_per_scan: Vec<Option<f64>>,
+    sigma_calibration: Option<f64>,
+    sigma_slab: Option<noise::SlabSigma>,
+    sigma_method: Vec<SigmaMethod>,
+    line_of_sight: Vec<bool>,
+    scales: Scales,
+    offsets: Vec<usize>,
+    target_points: Vec<(u32, u16)>,
+    all: Vec<[f64; 3]>,
+    /// Whether the thin-parts list is built ([`separates_thin_parts`] on the registered
+    /// scans).
+    thin_parts: bool,
+    timings: PhaseTimings,
+}
+
 fn setup(
     scans: &[ScanInput<'_>],
     targets: &[usize],
     params: &Params,
     observer: &dyn Observer,
 ) -> Result<Setup, PipelineError> {
+    let (g, indexes) = globals(scans, targets, params, observer)?;
+    let mut timings = g.timings.clone();
+    let clock = Instant::now();
+    let (lists, wide) = target_lists(&g, &indexes, &g.target_points);
+    drop(indexes);
+    timings.neighbors_s += clock.elapsed().as_secs_f64();
+    go_on(observer)?;
+    let clock = Instant::now();
+    let meshes = scan_meshes(scans, &g.all, &g.offsets, &g.line_of_sight, params);
+    timings.meshes_s = clock.elapsed().as_secs_f64();
+    go_on(observer)?;
+    Ok(Setup {
+        sigma: g.sigma,
+        input_inter_scan: g.input_inter_scan,
+        noiseless: g.noiseless,
+        disagreement: g.disagreement,
+        registration: g.registration,
+        sigma_per_scan: g.sigma_per_scan,
+        sigma_calibration: g.sigma_calibration,
+        sigma_slab: g.sigma_slab,
+        sigma_method: g.sigma_method,
+        line_of_sight: g.line_of_sight,
+        scales: g.scales,
+        offsets: g.offsets,
+        target_points: g.target_points,
+        all: g.all,
+        lists,
+        wide,
+        meshes,
+        timings,
+    })
+}
+
+/// The neighbour lists (and the thin-parts list where it is built) of the target points
+/// `rows` (global point index, scan), from the whole job's k-d trees: a point's lists are
+/// the same whichever other points are listed with it.
+fn target_lists(
+    g: &Globals,
+    indexes: &[ScanIndex],
+    rows: &[(u32, u16)],
+) -> (NeighborLists, Option<NeighborLists>) {
+    let lists = build_lists(
+        &g.all,
+        indexes,
+        &g.offsets,
+        rows,
+        &g.scales.k_per_scan,
+        g.scales.radius,
+        usize::MAX,
+    );
+    let wide = g.thin_parts.then(|| {
+        let k: Vec<usize> = g.scales.k_per_scan.iter().map(|k| 4 * k).collect();
+        build_lists(
+            &g.all,
+            indexes,
+            &g.offsets,
+            rows,
+            &k,
+            2.0 * g.scales.radius,
+            WIDE_AT_MOST,
+        )
+    });
+    (lists, wide)
+}
+
+/// [`Globals`] and the job's k-d trees (on the registered points).
+fn globals(
+    scans: &[ScanInput<'_>],
+    targets: &[usize],
+    params: &Params,
+    observer: &dyn Observer,
+) -> Result<(Globals, Vec<ScanIndex>), PipelineError> {
     if targets.is_empty() || targets.iter().any(|&t| t >= scans.len()) {
         return Err(PipelineError::NoTargets);
     }
@@ -472,54 +582,30 @@ fn setup(
         .flat_map(|s| s.points.iter().copied())
         .collect();
     go_on(observer)?;
-    let lists = build_lists(
-        &all,
-        &indexes,
-        &offsets,
-        &target_points,
-        &scales.k_per_scan,
-        scales.radius,
-        usize::MAX,
-    );
-    let wide = separates_thin_parts(scans, params).then(|| {
-        let k: Vec<usize> = scales.k_per_scan.iter().map(|k| 4 * k).collect();
-        build_lists(
-            &all,
-            &indexes,
-            &offsets,
-            &target_points,
-            &k,
-            2.0 * scales.radius,
-            WIDE_AT_MOST,
-        )
-    });
-    drop(indexes);
+    // The clock of the lists started above: `setup` adds their build to it.
     timings.neighbors_s = clock.elapsed().as_secs_f64();
-    go_on(observer)?;
-    let clock = Instant::now();
-    let meshes = scan_meshes(scans, &all, &offsets, &line_of_sight, params);
-    timings.meshes_s = clock.elapsed().as_secs_f64();
-    go_on(observer)?;
-    Ok(Setup {
-        sigma,
-        input_inter_scan,
-        noiseless,
-        disagreement,
-        registration,
-        sigma_per_scan,
-        sigma_calibration,
-        sigma_slab,
-        sigma_method,
-        line_of_sight,
-        scales,
-        offsets,
-        target_points,
-        all,
-        lists,
-        wide,
-        meshes,
-        timings,
-    })
+    let thin_parts = separates_thin_parts(scans, params);
+    Ok((
+        Globals {
+            sigma,
+            input_inter_scan,
+            noiseless,
+            disagreement,
+            registration,
+            sigma_per_scan,
+            sigma_calibration,
+            sigma_slab,
+            sigma_method,
+            line_of_sight,
+            scales,
+            offsets,
+            target_points,
+            all,
+            thin_parts,
+            timings,
+        },
+        indexes,
+    ))
 }
 
 /// Each scan's own triangulation where `grid.triangulation` resolves to `scan` (in its
@@ -623,7 +709,7 @@ pub fn denoise(
         && sigma_slab.as_ref().is_some_and(slab::shows_faces);
     flow.wide = wide;
     flow.meshes = meshes;
-    let run = flow.run(all, &target_points, &lists, observer);
+    let run = flow.run(all, &target_points, &lists, None, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
     }
@@ -631,39 +717,15 @@ pub fn denoise(
     let fusion_scale = flow.fusion_scale;
     timings.iterations_s = clock.elapsed().as_secs_f64();
 
-    let mut positions = Vec::with_capacity(targets.len());
-    let mut normals = Vec::with_capacity(targets.len());
-    let mut unstable = Vec::with_capacity(targets.len());
-    let mut last = Vec::with_capacity(targets.len());
-    let mut t = 0;
-    for &c in targets {
-        let n = scans[c].points.len();
-        positions.push(run.positions[offsets[c]..offsets[c] + n].to_vec());
-        // Final normals face the sensor that saw each point.
-        let sensor = Vector3::from(scans[c].sensor);
-        normals.push(
-            run.normals[t..t + n]
-                .iter()
-                .zip(&run.positions[offsets[c]..offsets[c] + n])
-                .map(|(v, p)| {
-                    let v = if v.dot(&(sensor - Vector3::from(*p))) < 0.0 {
-                        -v
-                    } else {
-                        *v
-                    };
-                    [v.x, v.y, v.z]
-                })
-                .collect(),
-        );
-        unstable.push(
-            run.planarity[t..t + n]
-                .iter()
-                .map(|&p| p > UNSTABLE_PLANARITY)
-                .collect(),
-        );
-        last.push(run.last.get(t..t + n).unwrap_or_default().to_vec());
-        t += n;
-    }
+    let (positions, normals, unstable, last) = per_target_scan(
+        scans,
+        targets,
+        &offsets,
+        &run.positions,
+        &run.normals,
+        &run.planarity,
+        &run.last,
+    );
     let unstable_normals = unstable.iter().flatten().filter(|&&u| u).count();
     Ok(Outcome {
         positions,
@@ -696,6 +758,398 @@ pub fn denoise(
             timings,
         },
     })
+}
+
+/// How wide a tile's halo must be for its interior to come out as in the whole job
+/// (`docs/algorithm.md`, "Tiles"): the flow's neighbour lists are built once, from the
+/// flow's start positions, and each step of the computation reads only list neighbours,
+/// so a point's result depends on the start positions within the sum of the steps' list
+/// radii.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct Halo {
+    /// Passes of the flow: the iterations (at least 1), plus the normals-only pass that
+    /// comes first with the crease test sharpened.
+    pub passes: usize,
+    /// Steps that read the union lists only (radius R): the face-normal filter's.
+    pub union_hops: usize,
+    /// Steps that read the thin-parts list too (radius 2R; R without it): each pass's
+    /// update, and the slab step before the passes.
+    pub wide_hops: usize,
+    /// The union lists' radius R, world units.
+    pub radius: f64,
+    /// The largest radius of the lists the update reads: 2R with the thin-parts list, else R.
+    pub update_radius: f64,
+    /// The largest distance the registration moved a target point (the tiles are cut on
+    /// the positions as given, the lists built on the registered ones).
+    pub registration_shift: f64,
+    /// The halo width: `union_hops · R + wide_hops · update_radius + registration_shift`,
+    /// widened by a relative 1e-9 against rounding.
+    pub width: f64,
+}
+
+impl Halo {
+    /// All steps.
+    pub fn hops(&self) -> usize {
+        self.union_hops + self.wide_hops
+    }
+}
+
+/// One tile's interior results (by target row: the job's target points in `targets`
+/// order, each scan's points in order).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TileResult {
+    /// The interior's target rows, ascending.
+    pub rows: Vec<u32>,
+    /// Final positions (the job's local frame).
+    pub positions: Vec<[f64; 3]>,
+    /// Final normals as the flow left them (not yet turned to the sensor).
+    pub normals: Vec<[f64; 3]>,
+    /// Final planarity.
+    pub planarity: Vec<f64>,
+    /// The last iteration's state.
+    pub last: Vec<PointState>,
+    /// Per iteration, the statistics over the interior.
+    pub stats: Vec<IterationStats>,
+    /// Their sums.
+    pub sums: Vec<StatSums>,
+    /// Interior points held on a slab's face.
+    pub slab_points: usize,
+    /// Entries and bytes of the tile's neighbour lists (interior and halo).
+    pub neighbor_entries: usize,
+    /// Bytes of them.
+    pub neighbor_bytes: usize,
+    /// Seconds: the tile's lists and flow.
+    pub lists_s: f64,
+    /// Seconds of its flow.
+    pub flow_s: f64,
+}
+
+/// The planning pass of a tiled job ([`plan`]): everything `denoise` computes over the
+/// whole job (σ, registration, scales, direction, the fusion scale and weights, the scans'
+/// triangulations, the k-d trees), from which each tile's flow runs ([`Plan::run_tile`]).
+pub struct Plan {
+    g: Globals,
+    indexes: Vec<ScanIndex>,
+    flow: Flow,
+    /// Per target row, the position as given.
+    input: Vec<[f64; 3]>,
+    halo: Halo,
+    sigma_estimated: bool,
+    unstructured: bool,
+    thin_parts: bool,
+}
+
+/// Plans a tiled job over `scans` (see [`Plan`]).
+pub fn plan(
+    scans: &[ScanInput<'_>],
+    targets: &[usize],
+    params: &Params,
+    observer: &dyn Observer,
+) -> Result<Plan, PipelineError> {
+    let (mut g, indexes) = globals(scans, targets, params, observer)?;
+    let clock = Instant::now();
+    let meshes = scan_meshes(scans, &g.all, &g.offsets, &g.line_of_sight, params);
+    g.timings.meshes_s = clock.elapsed().as_secs_f64();
+    go_on(observer)?;
+    let mut flow_params = *params;
+    if g.noiseless {
+        flow_params.flow.iterations = 0;
+    }
+    let mut flow = Flow::new(
+        scans,
+        &flow_params,
+        &g.scales,
+        g.sigma,
+        &g.sigma_per_scan,
+        &g.line_of_sight,
+        g.disagreement,
+    );
+    flow.slabs = params.neighbors.slabs
+        && g.thin_parts
+        && g.sigma_slab.as_ref().is_some_and(slab::shows_faces);
+    flow.meshes = meshes;
+    let input: Vec<[f64; 3]> = targets
+        .iter()
+        .flat_map(|&c| scans[c].points.iter().copied())
+        .collect();
+    let shift = g
+        .target_points
+        .iter()
+        .zip(&input)
+        .map(|(&(p, _), q)| (Vector3::from(g.all[p as usize]) - Vector3::from(*q)).norm())
+        .fold(0.0, f64::max);
+    let halo = flow.halo(g.thin_parts, shift);
+    Ok(Plan {
+        g,
+        indexes,
+        flow,
+        input,
+        halo,
+        sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
+        unstructured: is_unstructured(scans),
+        thin_parts: separates_thin_parts(scans, params),
+    })
+}
+
+impl Plan {
+    /// Target points (rows) of the job.
+    pub fn rows(&self) -> usize {
+        self.g.target_points.len()
+    }
+
+    /// Per target row, its position as given (the job's local frame): where tiles cut.
+    pub fn input_positions(&self) -> &[[f64; 3]] {
+        &self.input
+    }
+
+    /// Per target row, the flow's start position (after registration): what the lists
+    /// and the halo measure.
+    pub fn start_position(&self, row: usize) -> [f64; 3] {
+        self.g.all[self.g.target_points[row].0 as usize]
+    }
+
+    /// The halo every tile needs.
+    pub fn halo(&self) -> Halo {
+        self.halo
+    }
+
+    /// The flow over the target rows `rows` (ascending: a tile's interior and halo), with
+    /// every global quantity from the plan; keeps the rows marked in `interior`.
+    pub fn run_tile(
+        &mut self,
+        rows: &[u32],
+        interior: &[bool],
+        observer: &dyn Observer,
+    ) -> Result<TileResult, PipelineError> {
+        go_on(observer)?;
+        let clock = Instant::now();
+        let points: Vec<(u32, u16)> = rows
+            .iter()
+            .map(|&t| self.g.target_points[t as usize])
+            .collect();
+        let (lists, wide) = target_lists(&self.g, &self.indexes, &points);
+        let lists_s = clock.elapsed().as_secs_f64();
+        go_on(observer)?;
+        let clock = Instant::now();
+        self.flow.wide = wide;
+        let run = self.flow.run(
+            self.g.all.clone(),
+            &points,
+            &lists,
+            Some(interior),
+            observer,
+        );
+        self.flow.wide = None;
+        if run.cancelled {
+            return Err(PipelineError::Cancelled);
+        }
+        let mut out = TileResult {
+            stats: run.stats,
+            sums: run.sums,
+            slab_points: run.slab_points,
+            neighbor_entries: lists.entries(),
+            neighbor_bytes: lists.bytes(),
+            lists_s,
+            ..TileResult::default()
+        };
+        for (i, (&t, &(g, _))) in rows.iter().zip(&points).enumerate() {
+            if !interior[i] {
+                continue;
+            }
+            let n = run.normals[i];
+            out.rows.push(t);
+            out.positions.push(run.positions[g as usize]);
+            out.normals.push([n.x, n.y, n.z]);
+            out.planarity.push(run.planarity[i]);
+            out.last
+                .push(run.last.get(i).copied().unwrap_or(PointState {
+                    channels: 0,
+                    status: Status::Moved,
+                }));
+        }
+        out.flow_s = clock.elapsed().as_secs_f64();
+        Ok(out)
+    }
+
+    /// The job's outcome from its tiles' results, which must cover every target row once.
+    pub fn outcome(
+        self,
+        scans: &[ScanInput<'_>],
+        targets: &[usize],
+        tiles: &[TileResult],
+    ) -> Result<Outcome, TileError> {
+        let rows = self.rows();
+        let Plan {
+            g,
+            flow,
+            sigma_estimated,
+            unstructured,
+            thin_parts,
+            ..
+        } = self;
+        let mut positions = g.all;
+        let mut normals = vec![Vector3::zeros(); rows];
+        let mut planarity = vec![0.0; rows];
+        let mut last = vec![
+            PointState {
+                channels: 0,
+                status: Status::Moved
+            };
+            rows
+        ];
+        let mut seen = vec![false; rows];
+        let mut timings = g.timings.clone();
+        let mut entries = 0;
+        let mut bytes = 0;
+        let mut slab_points = 0;
+        let mut stats: Vec<(IterationStats, StatSums)> = Vec::new();
+        for tile in tiles {
+            for (k, &t) in tile.rows.iter().enumerate() {
+                let t = t as usize;
+                if t >= rows || std::mem::replace(&mut seen[t], true) {
+                    return Err(TileError::Rows { row: t });
+                }
+                positions[g.target_points[t].0 as usize] = tile.positions[k];
+                normals[t] = Vector3::from(tile.normals[k]);
+                planarity[t] = tile.planarity[k];
+                last[t] = tile.last[k];
+            }
+            timings.neighbors_s += tile.lists_s;
+            timings.iterations_s += tile.flow_s;
+            entries += tile.neighbor_entries;
+            bytes += tile.neighbor_bytes;
+            slab_points += tile.slab_points;
+            if stats.is_empty() {
+                stats = vec![Default::default(); tile.stats.len()];
+            }
+            for ((a, b), (s, m)) in stats.iter_mut().zip(tile.stats.iter().zip(&tile.sums)) {
+                a.iteration = s.iteration;
+                a.max_abs_delta = a.max_abs_delta.max(s.max_abs_delta);
+                a.moved += s.moved;
+                a.held_no_coverage += s.held_no_coverage;
+                a.degenerate_normal += s.degenerate_normal;
+                a.non_finite += s.non_finite;
+                a.multi_channel += s.multi_channel;
+                a.thin_part += s.thin_part;
+                a.smaller_radius += s.smaller_radius;
+                a.scan_triangulated += s.scan_triangulated;
+                a.point_triangulated += s.point_triangulated;
+                b.delta += m.delta;
+                b.channels += m.channels;
+                b.rows += m.rows;
+            }
+        }
+        if let Some(t) = seen.iter().position(|&s| !s) {
+            return Err(TileError::Rows { row: t });
+        }
+        let iterations = stats
+            .into_iter()
+            .map(|(mut s, m)| {
+                s.mean_abs_delta = m.delta / s.moved.max(1) as f64;
+                s.mean_channels = m.channels as f64 / m.rows.max(1) as f64;
+                s
+            })
+            .collect();
+        let (positions, normals, unstable, last) = per_target_scan(
+            scans, targets, &g.offsets, &positions, &normals, &planarity, &last,
+        );
+        let unstable_normals = unstable.iter().flatten().filter(|&&u| u).count();
+        Ok(Outcome {
+            positions,
+            normals,
+            unstable,
+            last,
+            report: DenoiseReport {
+                sigma: g.sigma,
+                sigma_estimated,
+                noiseless: g.noiseless,
+                disagreement: g.disagreement,
+                fusion_scale: flow.fusion_scale,
+                registration: g.registration,
+                input_inter_scan: g.input_inter_scan,
+                weights: flow.weights.clone(),
+                line_of_sight: g.line_of_sight,
+                unstructured,
+                sigma_calibration: g.sigma_calibration,
+                sigma_slab: g.sigma_slab,
+                slab_points,
+                thin_parts,
+                sigma_method: g.sigma_method,
+                sigma_per_scan: g.sigma_per_scan,
+                scales: g.scales,
+                neighbor_entries: entries,
+                neighbor_bytes: bytes,
+                iterations,
+                stopped_early: false,
+                unstable_normals,
+                timings,
+            },
+        })
+    }
+}
+
+/// Why tiles' results do not make a job's outcome.
+#[derive(Debug, thiserror::Error)]
+pub enum TileError {
+    /// A target row is missing from every tile, or in two.
+    #[error("the tiles' results do not cover target point {row} exactly once")]
+    Rows {
+        /// The row.
+        row: usize,
+    },
+}
+
+/// The per-target-scan results (`Outcome`'s first four fields) from the flow's: `positions`
+/// by global point index, the rest by target row. Final normals face the sensor that saw
+/// each point.
+#[allow(clippy::type_complexity)]
+fn per_target_scan(
+    scans: &[ScanInput<'_>],
+    targets: &[usize],
+    offsets: &[usize],
+    run_positions: &[[f64; 3]],
+    run_normals: &[Vector3<f64>],
+    run_planarity: &[f64],
+    run_last: &[PointState],
+) -> (
+    Vec<Vec<[f64; 3]>>,
+    Vec<Vec<[f64; 3]>>,
+    Vec<Vec<bool>>,
+    Vec<Vec<PointState>>,
+) {
+    let mut positions = Vec::with_capacity(targets.len());
+    let mut normals = Vec::with_capacity(targets.len());
+    let mut unstable = Vec::with_capacity(targets.len());
+    let mut last = Vec::with_capacity(targets.len());
+    let mut t = 0;
+    for &c in targets {
+        let n = scans[c].points.len();
+        positions.push(run_positions[offsets[c]..offsets[c] + n].to_vec());
+        let sensor = Vector3::from(scans[c].sensor);
+        normals.push(
+            run_normals[t..t + n]
+                .iter()
+                .zip(&run_positions[offsets[c]..offsets[c] + n])
+                .map(|(v, p)| {
+                    let v = if v.dot(&(sensor - Vector3::from(*p))) < 0.0 {
+                        -v
+                    } else {
+                        *v
+                    };
+                    [v.x, v.y, v.z]
+                })
+                .collect(),
+        );
+        unstable.push(
+            run_planarity[t..t + n]
+                .iter()
+                .map(|&p| p > UNSTABLE_PLANARITY)
+                .collect(),
+        );
+        last.push(run_last.get(t..t + n).unwrap_or_default().to_vec());
+        t += n;
+    }
+    (positions, normals, unstable, last)
 }
 
 /// The scans' disagreement where they overlap: the median over ordered scan pairs of the
@@ -1073,6 +1527,8 @@ struct RunResult {
     normals: Vec<Vector3<f64>>,
     planarity: Vec<f64>,
     stats: Vec<IterationStats>,
+    /// Per entry of `stats`, the sums its means come from (to combine tiles' statistics).
+    sums: Vec<StatSums>,
     stopped_early: bool,
     /// The observer asked to stop; the other fields are incomplete.
     cancelled: bool,
@@ -1269,6 +1725,44 @@ impl Flow {
         }
     }
 
+    /// The halo a tile needs ([`Halo`]). Per pass the update reads its union neighbours'
+    /// positions and last normals, and the thin-parts list's positions (one step of the
+    /// update radius); between passes, with the crease test sharpened, the face-normal
+    /// filter's mode seeking reads the union's unfiltered normals (one step of R, however
+    /// many rounds it takes) and each smoothing round one step more. The last pass is not
+    /// filtered; the slab step before the passes reads the thin-parts list once.
+    fn halo(&self, thin_parts: bool, registration_shift: f64) -> Halo {
+        let iterations = self.params.flow.iterations;
+        let face_pass = usize::from(self.crease_sharpen && iterations > 0);
+        let passes = iterations.max(1) + face_pass;
+        let filter = self.params.normals.face_filter();
+        let per_filter = if self.crease_sharpen {
+            usize::from(filter.rounds > 0) + filter.smooth
+        } else {
+            0
+        };
+        let union_hops = (passes - 1) * per_filter;
+        let wide_hops = passes + usize::from(self.slabs && iterations > 0);
+        let update_radius = if thin_parts {
+            2.0 * self.radius
+        } else {
+            self.radius
+        };
+        let width = (union_hops as f64 * self.radius
+            + wide_hops as f64 * update_radius
+            + registration_shift)
+            * (1.0 + 1e-9);
+        Halo {
+            passes,
+            union_hops,
+            wide_hops,
+            radius: self.radius,
+            update_radius,
+            registration_shift,
+            width,
+        }
+    }
+
     /// |cos| of the angle between scan `c`'s viewing direction at `p` and `normal`
     /// (VRIP's weight), at least 0.05: the ray from its sensor where that is known, else
     /// its frame's z axis.
@@ -1281,11 +1775,14 @@ impl Flow {
         view.map_or(1.0, |v| v.dot(normal).abs().max(0.05))
     }
 
+    /// The flow over `target_points` (rows of `lists`). `counted`: per row, whether it
+    /// counts in the statistics (a tile's interior; `None`: every row).
     fn run(
         &self,
         mut positions: Vec<[f64; 3]>,
         target_points: &[(u32, u16)],
         lists: &NeighborLists,
+        counted: Option<&[bool]>,
         observer: &dyn Observer,
     ) -> RunResult {
         let channels = self.sensors.len();
@@ -1319,6 +1816,7 @@ impl Flow {
         let total = (passes * target_points.len()) as u64;
         let done = AtomicU64::new(0);
         let mut stats = Vec::with_capacity(iterations);
+        let mut sums = Vec::with_capacity(iterations);
         let mut results: Vec<PointResult> = Vec::with_capacity(target_points.len());
         let mut stopped_early = false;
         let held = if self.slabs && iterations > 0 {
@@ -1326,7 +1824,11 @@ impl Flow {
         } else {
             vec![false; target_points.len()]
         };
-        let slab_points = held.iter().filter(|&&h| h).count();
+        let slab_points = held
+            .iter()
+            .enumerate()
+            .filter(|&(t, &h)| h && counted.is_none_or(|c| c[t]))
+            .count();
         for pass in 0..passes {
             let faces_pass = face_pass == 1 && pass == 0;
             let normal_only = iterations == 0 || faces_pass;
@@ -1383,6 +1885,7 @@ impl Flow {
                     normals,
                     planarity,
                     stats,
+                    sums,
                     stopped_early,
                     cancelled: true,
                     last: Vec::new(),
@@ -1395,11 +1898,19 @@ impl Flow {
             };
             let mut sum_delta = 0.0;
             let mut sum_channels = 0usize;
+            let mut rows = 0usize;
             for (t, r) in results.iter().enumerate() {
                 let g = target_points[t].0 as usize;
                 normals[t] = r.normal;
                 all_normals[g] = r.normal;
                 planarity[t] = r.planarity;
+                if counted.is_some_and(|c| !c[t]) {
+                    if r.status == Status::Moved && !held[t] {
+                        positions[g] = r.position;
+                    }
+                    continue;
+                }
+                rows += 1;
                 sum_channels += r.channels as usize;
                 if r.channels >= 2 {
                     s.multi_channel += 1;
@@ -1422,7 +1933,7 @@ impl Flow {
                 }
             }
             s.mean_abs_delta = sum_delta / s.moved.max(1) as f64;
-            s.mean_channels = sum_channels as f64 / results.len().max(1) as f64;
+            s.mean_channels = sum_channels as f64 / rows.max(1) as f64;
             if self.crease_sharpen && pass + 1 < passes {
                 face_normals::sharpen(
                     &mut all_normals,
@@ -1440,6 +1951,11 @@ impl Flow {
             observer.iteration(&s);
             let max_delta = s.max_abs_delta;
             stats.push(s);
+            sums.push(StatSums {
+                delta: sum_delta,
+                channels: sum_channels,
+                rows,
+            });
             let tol = self.params.flow.tol;
             if tol > 0.0 && max_delta < tol * self.sigma && pass + 1 < passes {
                 stopped_early = true;
@@ -1451,6 +1967,7 @@ impl Flow {
             normals,
             planarity,
             stats,
+            sums,
             stopped_early,
             cancelled: false,
             last: results

@@ -97,6 +97,32 @@ pub struct MemoryEstimate {
     pub meshes: u64,
 }
 
+/// The memory one tile of a tiled job adds to the planning pass's, bytes (an upper bound):
+/// its neighbour lists over its `rows` target points (interior and halo, `entries_per_row`
+/// entries each at most, [`MemoryEstimate::max_entries_per_point`], with the bookkeeping
+/// of `scans` counts, [`LIST_COPIES`] of them while they are built), the flow's state of
+/// those rows, and its own copy of the job's `all_points` positions.
+pub fn tile_bytes(rows: u64, entries_per_row: u64, scans: u64, all_points: u64) -> u64 {
+    let per_row = entries_per_row
+        .saturating_mul(BYTES_PER_ENTRY)
+        .saturating_add(BYTES_PER_LIST_START)
+        .saturating_add(scans.saturating_mul(BYTES_PER_LIST_COUNT))
+        .saturating_mul(LIST_COPIES)
+        .saturating_add(FLOW_BYTES_PER_TARGET)
+        .saturating_add(OUTCOME_BYTES_PER_TARGET);
+    rows.saturating_mul(per_row)
+        .saturating_add(all_points.saturating_mul(24))
+}
+
+/// The process's peak resident set size so far (Linux `VmHWM` of `/proc/self/status`),
+/// bytes; `None` elsewhere.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// Estimates the peak memory of denoising `scans` with `params`.
 ///
 /// Saturates instead of overflowing, so absurd counts give `u64::MAX`, never a panic.

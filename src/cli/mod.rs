@@ -735,6 +735,7 @@ fn denoise(a: DenoiseArgs) -> Result<i32> {
         },
         params,
         notes: Vec::new(),
+        tiles: None,
     };
     job::check_outputs(&spec)?;
     let threads = init_threads(a.common.threads)?;

@@ -64,6 +64,16 @@ pub struct JobSpec {
     pub params: Params,
     /// What the loader noticed and skipped (a `.conf`'s support meshes), for the report.
     pub notes: Vec<String>,
+    /// `tiles:`: run the job as cubes of this grid, each with a halo (`crate::tiles`).
+    pub tiles: Option<TileSpec>,
+}
+
+/// A job's `tiles:` entry: cubes of edge `size` (world units) on a grid from the job's
+/// local origin (`crate::job::local_origin`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TileSpec {
+    /// The cube edge, world units: positive and finite.
+    pub size: f64,
 }
 
 /// One scan of a job.
@@ -562,7 +572,9 @@ const JOB_KEYS: &[&str] = &[
     "denoise",
     "params",
     "output",
+    "tiles",
 ];
+const TILE_KEYS: &[&str] = &["size"];
 const SCAN_KEYS: &[&str] = &[
     "path",
     "name",
@@ -1614,6 +1626,12 @@ impl Checker {
             None => None,
         };
 
+        // tiles
+        let tiles = match fields.get("tiles") {
+            Some(n) => self.check_tiles(n, &join(&path, "tiles"), &params),
+            None => Some(None),
+        };
+
         if self.problems.len() > before {
             return None;
         }
@@ -1637,7 +1655,43 @@ impl Checker {
             output: output?,
             params,
             notes,
+            tiles: tiles?,
         })
+    }
+
+    /// A job's `tiles:` mapping: `size` positive and finite; refused with `flow.tol > 0`,
+    /// whose early stop compares the largest move of the whole job (a tile sees only its
+    /// own). `None` when there were problems.
+    fn check_tiles(
+        &mut self,
+        node: &Node,
+        path: &str,
+        params: &Params,
+    ) -> Option<Option<TileSpec>> {
+        let fields = self.mapping(node, path, TILE_KEYS, false)?;
+        let n = self.require(&fields, path, "size")?;
+        let field = join(path, "size");
+        let size = self.read_f64(n, &field)?;
+        if !(size.is_finite() && size > 0.0) {
+            self.push(
+                Loc::of(n),
+                field,
+                format!("expected a positive finite length in world units, got {size}"),
+            );
+            return None;
+        }
+        if params.flow.tol > 0.0 {
+            self.push(
+                Loc::of(node),
+                path,
+                format!(
+                    "a tiled job cannot stop early: flow.tol is {} but the early stop compares the largest move of the whole job, which no tile sees; set flow.tol: 0 or remove tiles",
+                    params.flow.tol
+                ),
+            );
+            return None;
+        }
+        Some(Some(TileSpec { size }))
     }
 
     /// Reads a `stanford_conf` file into `drafts`, its skipped support meshes into `notes`;
