@@ -773,7 +773,7 @@ pub struct Halo {
     /// Steps that read the union lists only (radius R): the face-normal filter's.
     pub union_hops: usize,
     /// Steps that read the thin-parts list too (radius 2R; R without it): each pass's
-    /// update, and the slab step before the passes.
+    /// update and the slab step before the passes, less the first step of all.
     pub wide_hops: usize,
     /// The union lists' radius R, world units.
     pub radius: f64,
@@ -1730,7 +1730,9 @@ impl Flow {
     /// update radius); between passes, with the crease test sharpened, the face-normal
     /// filter's mode seeking reads the union's unfiltered normals (one step of R, however
     /// many rounds it takes) and each smoothing round one step more. The last pass is not
-    /// filtered; the slab step before the passes reads the thin-parts list once.
+    /// filtered; the slab step before the passes reads the thin-parts list once. The
+    /// first step of all reads the input only, which a point outside the tile holds as
+    /// well, so it needs no halo.
     fn halo(&self, thin_parts: bool, registration_shift: f64) -> Halo {
         let iterations = self.params.flow.iterations;
         let face_pass = usize::from(self.crease_sharpen && iterations > 0);
@@ -1742,7 +1744,9 @@ impl Flow {
             0
         };
         let union_hops = (passes - 1) * per_filter;
-        let wide_hops = passes + usize::from(self.slabs && iterations > 0);
+        // The first step reads only the input, which every point outside a tile keeps
+        // too: it costs no halo.
+        let wide_hops = passes + usize::from(self.slabs && iterations > 0) - 1;
         let update_radius = if thin_parts {
             2.0 * self.radius
         } else {
@@ -3213,6 +3217,94 @@ mod tests {
         };
         assert_eq!(bits(&a), bits(&b));
         assert_eq!(a.report.sigma.to_bits(), b.report.sigma.to_bits());
+    }
+
+    /// Tiles with the halo [`Flow::halo`] computes give the whole job's bits (positions,
+    /// normals, flags); a halo one list radius narrower does not, so the width is not
+    /// loose by a whole step.
+    #[test]
+    fn tiles_with_their_halo_give_the_whole_jobs_bits_and_a_narrower_halo_does_not() {
+        let mut rng = Rng::new(9);
+        let mut pts = sphere(3000, 1.0);
+        for p in pts.iter_mut() {
+            for v in p.iter_mut() {
+                *v += 0.01 * rng.normal();
+            }
+        }
+        let mut params = Params::default();
+        params.flow.iterations = 1;
+        let scans = [ScanInput {
+            name: "s",
+            points: &pts,
+            sensor: [0.0, 0.0, 5.0],
+            rotation: IDENTITY_ROTATION,
+            weight: None,
+            sigma: None,
+        }];
+        let whole = denoise(&scans, &[0], &params, &Silent).unwrap();
+        let bits = |o: &Outcome| {
+            let mut v: Vec<u64> = o.positions[0]
+                .iter()
+                .chain(&o.normals[0])
+                .flat_map(|p| p.map(f64::to_bits))
+                .collect();
+            v.extend(o.unstable[0].iter().map(|&u| u64::from(u)));
+            v
+        };
+        let _ = &mut params;
+        let tiled = |params: &Params, narrower: f64| {
+            let mut plan = plan(&scans, &[0], params, &Silent).unwrap();
+            let halo = plan.halo();
+            let sharpen = params.normals.crease_angle < 90.0;
+            let (passes, hops) = if sharpen { (2, 6 + 1) } else { (3, 2) };
+            assert_eq!((halo.passes, halo.hops()), (passes, hops));
+            let size = 0.75;
+            let layout = crate::tiles::layout(plan.input_positions(), size);
+            assert!(layout.len() >= 8);
+            let buckets =
+                crate::tiles::StartBuckets::new(plan.rows(), size, |t| plan.start_position(t));
+            let mut results = Vec::new();
+            let mut halo_points = 0;
+            for (cell, interior) in layout.cells.iter().zip(&layout.interior) {
+                let (rows, mask) = buckets.tile_rows(*cell, interior, halo.width - narrower, |t| {
+                    plan.start_position(t)
+                });
+                halo_points += rows.len() - interior.len();
+                results.push(plan.run_tile(&rows, &mask, &Silent).unwrap());
+            }
+            assert!(
+                halo_points < layout.len() * plan.rows(),
+                "some tile leaves points out"
+            );
+            (plan.outcome(&scans, &[0], &results).unwrap(), halo.radius)
+        };
+        let (exact, radius) = tiled(&params, 0.0);
+        assert!(
+            bits(&exact) == bits(&whole),
+            "tiled with the full halo differs"
+        );
+        assert_eq!(exact.report.iterations.len(), whole.report.iterations.len());
+        assert_eq!(
+            exact.report.iterations[0].moved,
+            whole.report.iterations[0].moved
+        );
+        // The flow's positions depend on the filtered normals only through the crease
+        // test's threshold, so on a smooth sphere the normals' chain does not reach as far
+        // as the bound; with the filter off the positions' chain is all there is.
+        let _ = radius;
+        params.normals.crease_angle = 90.0;
+        params.flow.iterations = 3;
+        let whole = denoise(&scans, &[0], &params, &Silent).unwrap();
+        let (exact, radius) = tiled(&params, 0.0);
+        assert!(
+            bits(&exact) == bits(&whole),
+            "tiled with the full halo differs"
+        );
+        let (narrow, _) = tiled(&params, radius);
+        assert!(
+            bits(&narrow) != bits(&whole),
+            "a halo one step narrower changed nothing"
+        );
     }
 }
 
