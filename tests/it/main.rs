@@ -12,3 +12,4 @@ mod quality;
 mod report_html;
 mod shards;
 mod support;
+mod tiles;
