@@ -91,7 +91,7 @@ against the ground truth, print a markdown table.
   --rays N          rays per side per sensor (default 120; 90 with --quick)
   --sigma MODE      true (noise_sigma = the true σ, default) or auto
   --set KEY=VALUE   override a parameter of every Beltrami method (repeatable); keys:
-                    flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,
+                    flow.{beta,dt,iterations,update,consensus_heights,own_height,fidelity,tol,last_step,
                     direction},
                     neighbors.{k_min,k_max,radius_sigmas,thin_parts,slabs,adaptive_radius,relief_kernel}, grid.{size,window,interpolation,triangulation},
                     normals.{method,inliers_only,crease_angle,crease_snap,crease_sharpen,crease_filter_rounds,crease_filter_smooth,crease_filter_angle,subsets,threshold,seed},
@@ -599,6 +599,7 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             "flow.iterations" => p.flow.iterations = parse_num(k, v)?,
             "flow.fidelity" => p.flow.fidelity = parse_num(k, v)?,
             "flow.tol" => p.flow.tol = parse_num(k, v)?,
+            "flow.last_step" => p.flow.last_step = parse_num(k, v)?,
             "flow.update" => {
                 p.flow.update = match v.as_str() {
                     "own" => UpdateMode::Own,

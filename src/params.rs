@@ -227,6 +227,11 @@ pub struct FlowParams {
     pub fidelity: f64,
     /// Stop early when `max |δ| < tol · σ`. ≥ 0; 0 never stops early. Default 0.
     pub tol: f64,
+    /// The share of its update each point makes in the last of two or more iterations.
+    /// In (0, 1]. Default 0.5: the synchronous updates settle into a two-pass oscillation,
+    /// and the midpoint of its last two positions lies nearer the surface
+    /// (`docs/algorithm.md`, "The last step").
+    pub last_step: f64,
     /// Direction of each point's move. Default `auto`.
     pub direction: MoveDirection,
 }
@@ -421,6 +426,7 @@ impl Default for Params {
                 own_height: OwnHeight::Quadric,
                 fidelity: 0.3,
                 tol: 0.0,
+                last_step: 0.5,
                 direction: MoveDirection::Auto,
             },
             normals: NormalParams {
@@ -610,6 +616,12 @@ impl Params {
         if !(f.tol.is_finite() && f.tol >= 0.0) {
             bad("flow.tol", format!("a number ≥ 0, got {}", f.tol));
         }
+        if !(f.last_step.is_finite() && f.last_step > 0.0 && f.last_step <= 1.0) {
+            bad(
+                "flow.last_step",
+                format!("a number in (0, 1], got {}", f.last_step),
+            );
+        }
         out
     }
 }
@@ -632,6 +644,7 @@ mod tests {
         p.neighbors.k_min = 2;
         p.noise_sigma = NoiseSigma::Given(-1.0);
         p.flow.fidelity = -0.1;
+        p.flow.last_step = 0.0;
         let fields: Vec<_> = p.problems().iter().map(|p| p.field).collect();
         for f in [
             "grid.size",
@@ -640,8 +653,15 @@ mod tests {
             "neighbors.k_min",
             "noise_sigma",
             "flow.fidelity",
+            "flow.last_step",
         ] {
             assert!(fields.contains(&f), "{f} not reported: {fields:?}");
+        }
+        for bad in [-0.5, 1.5, f64::NAN] {
+            let mut p = Params::default();
+            p.flow.last_step = bad;
+            let fields: Vec<_> = p.problems().iter().map(|p| p.field).collect();
+            assert_eq!(fields, ["flow.last_step"], "last_step {bad}");
         }
     }
 }

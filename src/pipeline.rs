@@ -284,6 +284,18 @@ fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
     }
 }
 
+/// `old` moved `step` of the way to `new` (exactly `new` for a whole step).
+fn stepped(old: [f64; 3], new: [f64; 3], step: f64) -> [f64; 3] {
+    if step == 1.0 {
+        return new;
+    }
+    [
+        old[0] + step * (new[0] - old[0]),
+        old[1] + step * (new[1] - old[1]),
+        old[2] + step * (new[2] - old[2]),
+    ]
+}
+
 /// Everything fixed for a job before the iterations: trees, σ, scales, lists.
 struct Setup {
     sigma: f64,
@@ -1903,6 +1915,7 @@ impl Flow {
             let mut sum_delta = 0.0;
             let mut sum_channels = 0usize;
             let mut rows = 0usize;
+            let step = self.step_share(pass, passes, face_pass, &results, &held);
             for (t, r) in results.iter().enumerate() {
                 let g = target_points[t].0 as usize;
                 normals[t] = r.normal;
@@ -1910,7 +1923,7 @@ impl Flow {
                 planarity[t] = r.planarity;
                 if counted.is_some_and(|c| !c[t]) {
                     if r.status == Status::Moved && !held[t] {
-                        positions[g] = r.position;
+                        positions[g] = stepped(positions[g], r.position, step);
                     }
                     continue;
                 }
@@ -1926,7 +1939,7 @@ impl Flow {
                 match r.status {
                     Status::Moved if held[t] => {}
                     Status::Moved => {
-                        positions[g] = r.position;
+                        positions[g] = stepped(positions[g], r.position, step);
                         s.moved += 1;
                         sum_delta += r.delta.abs();
                         s.max_abs_delta = s.max_abs_delta.max(r.delta.abs());
@@ -1982,6 +1995,39 @@ impl Flow {
                 })
                 .collect(),
             slab_points,
+        }
+    }
+
+    /// The share of its update each point makes in pass `pass` of `passes`: `last_step`
+    /// in the last pass that moves points, when it is the second iteration or later (the
+    /// last of `iterations`, or the one `tol` stops at), else all of it.
+    fn step_share(
+        &self,
+        pass: usize,
+        passes: usize,
+        face_pass: usize,
+        results: &[PointResult],
+        held: &[bool],
+    ) -> f64 {
+        let last_step = self.params.flow.last_step;
+        if last_step == 1.0 || pass <= face_pass || self.params.flow.iterations < 2 {
+            return 1.0;
+        }
+        let tol = self.params.flow.tol;
+        let last = pass + 1 == passes
+            || (tol > 0.0 && {
+                let max_delta = results
+                    .iter()
+                    .zip(held)
+                    .filter(|(r, &h)| r.status == Status::Moved && !h)
+                    .map(|(r, _)| r.delta.abs())
+                    .fold(0.0, f64::max);
+                max_delta < tol * self.sigma
+            });
+        if last {
+            last_step
+        } else {
+            1.0
         }
     }
 
@@ -2901,6 +2947,45 @@ mod tests {
             }
         }
         out
+    }
+
+    /// `flow.last_step` s moves each point s of the way from where the second-to-last
+    /// iteration left it to where a whole last step would take it; 1 is the whole step.
+    #[test]
+    fn the_last_step_is_the_given_share_of_the_last_update() {
+        let mut rng = Rng::new(3);
+        let mut pts = plane(Vector3::z(), Vector3::zeros(), 24, 0.01, &mut rng);
+        for p in &mut pts {
+            p[2] += 0.002 * rng.normal();
+        }
+        let sensor = [0.05, -0.02, 1.0];
+        let mut p = Params::default();
+        p.noise_sigma = NoiseSigma::Given(0.002);
+        let run = |iterations: usize, last_step: f64| {
+            let mut q = p;
+            q.flow.iterations = iterations;
+            q.flow.last_step = last_step;
+            run_one(&pts, sensor, &q).positions.remove(0)
+        };
+        let one = run(1, 0.5);
+        assert_eq!(one, run(1, 1.0), "one iteration is always a whole step");
+        let whole = run(2, 1.0);
+        let half = run(2, 0.5);
+        let quarter = run(2, 0.25);
+        let mut moved = 0;
+        for k in 0..pts.len() {
+            for (s, got) in [(0.5, half[k]), (0.25, quarter[k])] {
+                for c in 0..3 {
+                    let want = one[k][c] + s * (whole[k][c] - one[k][c]);
+                    assert!((got[c] - want).abs() <= 1e-15, "{k}: {got:?} vs {want}");
+                }
+            }
+            moved += usize::from(whole[k] != one[k]);
+        }
+        assert!(
+            moved > pts.len() / 2,
+            "the last update moved {moved} points"
+        );
     }
 
     /// Regression: a point whose neighbourhood has no robust plane (a cluster of

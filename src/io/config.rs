@@ -545,6 +545,7 @@ const FLOW_KEYS: &[&str] = &[
     "own_height",
     "fidelity",
     "tol",
+    "last_step",
     "direction",
 ];
 const NORMAL_KEYS: &[&str] = &[
@@ -1174,6 +1175,15 @@ impl Checker {
                     "flow.tol",
                     Checker::read_f64,
                     |p, v| p.flow.tol = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "last_step",
+                    "flow.last_step",
+                    Checker::read_f64,
+                    |p, v| p.flow.last_step = v,
                 );
                 self.param(
                     l,
