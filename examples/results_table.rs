@@ -599,7 +599,13 @@ fn build_params(sets: &[(String, String)]) -> Result<Params> {
             "flow.iterations" => p.flow.iterations = parse_num(k, v)?,
             "flow.fidelity" => p.flow.fidelity = parse_num(k, v)?,
             "flow.tol" => p.flow.tol = parse_num(k, v)?,
-            "flow.last_step" => p.flow.last_step = parse_num(k, v)?,
+            "flow.last_step" => {
+                p.flow.last_step = if v == "auto" {
+                    beltrami::params::LastStep::Auto
+                } else {
+                    beltrami::params::LastStep::Given(parse_num(k, v)?)
+                }
+            }
             "flow.update" => {
                 p.flow.update = match v.as_str() {
                     "own" => UpdateMode::Own,

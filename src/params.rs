@@ -228,12 +228,35 @@ pub struct FlowParams {
     /// Stop early when `max |δ| < tol · σ`. ≥ 0; 0 never stops early. Default 0.
     pub tol: f64,
     /// The share of its update each point makes in the last of two or more iterations.
-    /// In (0, 1]. Default 0.5: the synchronous updates settle into a two-pass oscillation,
-    /// and the midpoint of its last two positions lies nearer the surface
-    /// (`docs/algorithm.md`, "The last step").
-    pub last_step: f64,
+    /// Default `auto`.
+    pub last_step: LastStep,
     /// Direction of each point's move. Default `auto`.
     pub direction: MoveDirection,
+}
+
+/// The share of its update each point makes in the last of two or more iterations
+/// (`flow.last_step`, `docs/algorithm.md` "The last step").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LastStep {
+    /// Given, in (0, 1].
+    Given(f64),
+    /// 0.5 for scans (registered sets, and single range scans whose pose places a sensor):
+    /// the synchronous updates end in a two-pass oscillation whose midpoint lies nearer the
+    /// surface. 1 for a single unstructured cloud, where halving the last step leaves noise
+    /// (P2M 1–4 % worse at 0.5–1 %, `docs/results.md` "Session 19").
+    Auto,
+}
+
+impl LastStep {
+    /// The share for a job, given whether its input is a single unstructured cloud.
+    pub fn resolve(self, unstructured: bool) -> f64 {
+        match self {
+            LastStep::Given(s) => s,
+            LastStep::Auto if unstructured => 1.0,
+            LastStep::Auto => 0.5,
+        }
+    }
 }
 
 /// Normal estimation (paper §III-B, §III-D).
@@ -426,7 +449,7 @@ impl Default for Params {
                 own_height: OwnHeight::Quadric,
                 fidelity: 0.3,
                 tol: 0.0,
-                last_step: 0.5,
+                last_step: LastStep::Auto,
                 direction: MoveDirection::Auto,
             },
             normals: NormalParams {
@@ -616,11 +639,13 @@ impl Params {
         if !(f.tol.is_finite() && f.tol >= 0.0) {
             bad("flow.tol", format!("a number ≥ 0, got {}", f.tol));
         }
-        if !(f.last_step.is_finite() && f.last_step > 0.0 && f.last_step <= 1.0) {
-            bad(
-                "flow.last_step",
-                format!("a number in (0, 1], got {}", f.last_step),
-            );
+        if let LastStep::Given(s) = f.last_step {
+            if !(s.is_finite() && s > 0.0 && s <= 1.0) {
+                bad(
+                    "flow.last_step",
+                    format!("a number in (0, 1] or `auto`, got {s}"),
+                );
+            }
         }
         out
     }
@@ -644,7 +669,7 @@ mod tests {
         p.neighbors.k_min = 2;
         p.noise_sigma = NoiseSigma::Given(-1.0);
         p.flow.fidelity = -0.1;
-        p.flow.last_step = 0.0;
+        p.flow.last_step = LastStep::Given(0.0);
         let fields: Vec<_> = p.problems().iter().map(|p| p.field).collect();
         for f in [
             "grid.size",
@@ -659,7 +684,7 @@ mod tests {
         }
         for bad in [-0.5, 1.5, f64::NAN] {
             let mut p = Params::default();
-            p.flow.last_step = bad;
+            p.flow.last_step = LastStep::Given(bad);
             let fields: Vec<_> = p.problems().iter().map(|p| p.field).collect();
             assert_eq!(fields, ["flow.last_step"], "last_step {bad}");
         }

@@ -1522,6 +1522,8 @@ struct Flow {
     crease_snap: bool,
     /// `normals.crease_sharpen` resolved for the job (false with the crease test off).
     crease_sharpen: bool,
+    /// `flow.last_step` resolved for the job.
+    last_step: f64,
     /// Per scan its own triangulation (`grid.triangulation: scan`), or empty.
     meshes: Vec<Option<ScanMesh>>,
     /// Thin parts too thin to split: points on a slab go to their face once and are held
@@ -1726,6 +1728,7 @@ impl Flow {
                     CreaseSharpen::Off => false,
                     CreaseSharpen::Auto => !is_unstructured(scans),
                 },
+            last_step: params.flow.last_step.resolve(is_unstructured(scans)),
             meshes: Vec::new(),
             slabs: false,
             relief_kernel: params.neighbors.relief_kernel,
@@ -2009,7 +2012,7 @@ impl Flow {
         results: &[PointResult],
         held: &[bool],
     ) -> f64 {
-        let last_step = self.params.flow.last_step;
+        let last_step = self.last_step;
         if last_step == 1.0 || pass <= face_pass || self.params.flow.iterations < 2 {
             return 1.0;
         }
@@ -2964,7 +2967,7 @@ mod tests {
         let run = |iterations: usize, last_step: f64| {
             let mut q = p;
             q.flow.iterations = iterations;
-            q.flow.last_step = last_step;
+            q.flow.last_step = crate::params::LastStep::Given(last_step);
             run_one(&pts, sensor, &q).positions.remove(0)
         };
         let one = run(1, 0.5);

@@ -32,8 +32,8 @@ use serde_saphyr::{Location, Spanned};
 use crate::io::conf::{self, ConfError};
 use crate::params::{
     AdaptiveRadius, ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode,
-    Interpolation, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight, Params,
-    RegistrationMode, ThinParts, Triangulation, UpdateMode,
+    Interpolation, LastStep, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight,
+    Params, RegistrationMode, ThinParts, Triangulation, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -1182,7 +1182,7 @@ impl Checker {
                     &path,
                     "last_step",
                     "flow.last_step",
-                    Checker::read_f64,
+                    read_last_step,
                     |p, v| p.flow.last_step = v,
                 );
                 self.param(
@@ -2323,6 +2323,17 @@ fn read_noise(cx: &mut Checker, node: &Node, path: &str) -> Option<NoiseSigma> {
         Value::Int(_) | Value::Float(_) => cx.read_f64(node, path).map(NoiseSigma::Given),
         _ => {
             cx.expected(node, path, "a positive number of world units or `auto`");
+            None
+        }
+    }
+}
+
+fn read_last_step(cx: &mut Checker, node: &Node, path: &str) -> Option<LastStep> {
+    match &node.value {
+        Value::Str(s) if s == "auto" => Some(LastStep::Auto),
+        Value::Int(_) | Value::Float(_) => cx.read_f64(node, path).map(LastStep::Given),
+        _ => {
+            cx.expected(node, path, "a number in (0, 1] or `auto`");
             None
         }
     }
