@@ -783,17 +783,80 @@ impl Observer for Cancellable<'_> {
     }
 }
 
-/// Reads, denoises and writes one job.
-///
-/// Steps: check the outputs against the inputs; read and pose the scans; check the memory
-/// estimate; subtract the job's [`local_origin`] from every point and sensor; denoise;
-/// write every output to a temporary file first and rename them into place only when all
-/// are complete. Nothing is written when any step before the renames fails.
-pub fn run_job_with(
+/// A job read and posed in its local frame, ready to denoise ([`prepare`]).
+pub struct Prepared {
+    scans: Vec<LoadedScan>,
+    /// Per scan, its sensor position in the local frame.
+    sensors: Vec<Vector3<f64>>,
+    origin: [f64; 3],
+    memory: MemoryCheck,
+    notes: Vec<String>,
+    load_s: f64,
+}
+
+impl Prepared {
+    /// The scans as the pipeline takes them.
+    pub fn inputs(&self) -> Vec<ScanInput<'_>> {
+        self.scans
+            .iter()
+            .zip(&self.sensors)
+            .map(|(s, t)| ScanInput {
+                name: &s.name,
+                points: &s.world,
+                sensor: [t.x, t.y, t.z],
+                rotation: [0, 1, 2].map(|i| {
+                    let r = &s.pose.rotation;
+                    [r[(i, 0)], r[(i, 1)], r[(i, 2)]]
+                }),
+                weight: s.weight,
+                sigma: s.sigma,
+            })
+            .collect()
+    }
+}
+
+/// Moves the scans' points into the job's local frame (world − [`local_origin`]); returns
+/// the origin and each scan's sensor position in that frame.
+fn to_local_frame(scans: &mut [LoadedScan]) -> ([f64; 3], Vec<Vector3<f64>>) {
+    // Survey coordinates (1e5 to 1e7) with mm detail: compute relative to one
+    // job-wide origin, so the algorithm sees small numbers. The local position is
+    // R·p + (t − origin): the large world coordinate is never formed, so the points
+    // keep the precision they have in their own sensor frame.
+    let origin = local_origin(scans);
+    let o = Vector3::from(origin);
+    let sensors: Vec<Vector3<f64>> = scans.iter().map(|s| s.pose.translation - o).collect();
+    for (s, t) in scans.iter_mut().zip(&sensors) {
+        let r = s.pose.rotation;
+        for (w, p) in s.world.iter_mut().zip(&s.cloud.positions) {
+            let q = r * Vector3::from(*p) + t;
+            *w = [q.x, q.y, q.z];
+        }
+    }
+    (origin, sensors)
+}
+
+/// The job's target points (in `targets` order, each scan's points in order) as given,
+/// in its local frame: what a tiled job's tiles are cut on. Reads the scans, nothing else.
+pub fn target_positions(spec: &JobSpec) -> Result<Vec<[f64; 3]>, JobError> {
+    let mut notes = Vec::new();
+    let mut scans = load_scans(spec, &mut notes)?;
+    check_size(&scans)?;
+    to_local_frame(&mut scans);
+    Ok(spec
+        .targets
+        .iter()
+        .flat_map(|&t| scans[t].world.iter().copied())
+        .collect())
+}
+
+/// The first steps of a job: check the outputs against the inputs; read and pose the
+/// scans; check the memory estimate; subtract the job's [`local_origin`] from every
+/// point and sensor. Writes nothing.
+pub fn prepare(
     spec: &JobSpec,
     options: &RunOptions<'_>,
     observer: &dyn Observer,
-) -> Result<JobReport, JobError> {
+) -> Result<Prepared, JobError> {
     let cancelled = || options.cancel.is_some_and(|c| c.load(Ordering::SeqCst));
     check_outputs(spec)?;
     if cancelled() {
@@ -824,48 +887,91 @@ pub fn run_job_with(
         return Err(JobError::Interrupted);
     }
 
-    // Survey coordinates (1e5 to 1e7) with mm detail: compute relative to one
-    // job-wide origin, so the algorithm sees small numbers. The local position is
-    // R·p + (t − origin): the large world coordinate is never formed, so the points
-    // keep the precision they have in their own sensor frame.
-    let origin = local_origin(&scans);
-    let o = Vector3::from(origin);
-    let sensors: Vec<Vector3<f64>> = scans.iter().map(|s| s.pose.translation - o).collect();
-    for (s, t) in scans.iter_mut().zip(&sensors) {
-        let r = s.pose.rotation;
-        for (w, p) in s.world.iter_mut().zip(&s.cloud.positions) {
-            let q = r * Vector3::from(*p) + t;
-            *w = [q.x, q.y, q.z];
-        }
-    }
-    let inputs: Vec<ScanInput<'_>> = scans
-        .iter()
-        .zip(&sensors)
-        .map(|(s, t)| ScanInput {
-            name: &s.name,
-            points: &s.world,
-            sensor: [t.x, t.y, t.z],
-            rotation: [0, 1, 2].map(|i| {
-                let r = &s.pose.rotation;
-                [r[(i, 0)], r[(i, 1)], r[(i, 2)]]
-            }),
-            weight: s.weight,
-            sigma: s.sigma,
-        })
-        .collect();
+    let (origin, sensors) = to_local_frame(&mut scans);
+    Ok(Prepared {
+        scans,
+        sensors,
+        origin,
+        memory,
+        notes,
+        load_s,
+    })
+}
+
+/// Reads, denoises and writes one job.
+///
+/// Steps: [`prepare`]; denoise (a tiled job tile by tile, [`TiledJob`]); write every
+/// output to a temporary file first and rename them into place only when all are
+/// complete. Nothing is written when any step before the renames fails.
+pub fn run_job_with(
+    spec: &JobSpec,
+    options: &RunOptions<'_>,
+    observer: &dyn Observer,
+) -> Result<JobReport, JobError> {
+    let prepared = prepare(spec, options, observer)?;
     let watch = Cancellable {
         inner: observer,
         cancel: options.cancel,
     };
-    let denoised = match spec.tiles {
-        None => pipeline::denoise(&inputs, &spec.targets, &spec.params, &watch).map(|o| (o, None)),
-        Some(t) => denoise_tiled(&inputs, spec, t.size, &memory, observer, &watch)
-            .map(|(o, r)| (o, Some(r))),
+    let (mut report, staged) = match spec.tiles {
+        None => {
+            let denoised =
+                pipeline::denoise(&prepared.inputs(), &spec.targets, &spec.params, &watch);
+            let outcome = match denoised {
+                Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
+                other => other?,
+            };
+            write_outcome(spec, options, prepared, outcome, None, observer)?
+        }
+        Some(t) => {
+            let mut tiled = TiledJob::plan(prepared, spec, t.size, options, observer)?;
+            let mut results = Vec::with_capacity(tiled.layout().len());
+            let mut reports = Vec::with_capacity(tiled.layout().len());
+            for index in 0..tiled.layout().len() {
+                let (r, result) = tiled.run_tile(index, options, observer)?;
+                reports.push(r);
+                results.push(result);
+            }
+            tiled.write(spec, options, &results, reports, observer)?
+        }
     };
-    let (mut outcome, tiles) = match denoised {
-        Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
-        other => other?,
-    };
+    let clock = Instant::now();
+    let mut outputs: Vec<PathBuf> = Vec::new();
+    for file in staged {
+        let path = file.destination().to_path_buf();
+        // The remaining staged files are dropped (and removed) on an error.
+        file.commit().map_err(|source| JobError::Output {
+            path: path.clone(),
+            source,
+            replaced: outputs.clone(),
+        })?;
+        outputs.push(path);
+    }
+    report.write_s += clock.elapsed().as_secs_f64();
+    report.outputs = outputs;
+    Ok(report)
+}
+
+/// The last step of a job: checks its outcome, measures the inter-scan agreement and
+/// stages every output (final paths, or part files with [`RunOptions::parts`]); the
+/// caller renames them into place. The report's `outputs` name the staged files'
+/// destinations.
+fn write_outcome(
+    spec: &JobSpec,
+    options: &RunOptions<'_>,
+    prepared: Prepared,
+    mut outcome: pipeline::Outcome,
+    tiles: Option<TilesReport>,
+    observer: &dyn Observer,
+) -> Result<(JobReport, Vec<Staged>), JobError> {
+    let Prepared {
+        scans,
+        origin,
+        memory,
+        mut notes,
+        load_s,
+        ..
+    } = prepared;
     // A noiseless input passed through: no noise level for the output's precision to keep.
     let sigma = if outcome.report.noiseless {
         0.0
@@ -969,17 +1075,10 @@ pub fn run_job_with(
         notes.push(format!("{}: {}", path.display(), written.note));
         poses_output = Some(written);
     }
-    let mut outputs: Vec<PathBuf> = Vec::new();
-    for file in staged.drain(..) {
-        let path = file.destination().to_path_buf();
-        // The remaining staged files are dropped (and removed) on an error.
-        file.commit().map_err(|source| JobError::Output {
-            path: path.clone(),
-            source,
-            replaced: outputs.clone(),
-        })?;
-        outputs.push(path);
-    }
+    let outputs: Vec<PathBuf> = staged
+        .iter()
+        .map(|f| f.destination().to_path_buf())
+        .collect();
     let write_s = clock.elapsed().as_secs_f64();
 
     for (i, s) in scans.iter().enumerate() {
@@ -1026,87 +1125,162 @@ pub fn run_job_with(
             sigma_estimate: report.sigma_per_scan[c],
         })
         .collect();
-    Ok(JobReport {
-        name: spec.name.clone(),
-        scans: scan_reports,
-        targets: spec.targets.clone(),
-        target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
-        params: spec.params,
-        origin,
-        memory,
-        denoise: outcome.report,
-        load_s,
-        write_s,
-        inter_scan,
-        inter_scan_s,
-        outputs,
-        poses: poses_output,
-        notes,
-        points,
-        tiles,
-    })
+    Ok((
+        JobReport {
+            name: spec.name.clone(),
+            scans: scan_reports,
+            targets: spec.targets.clone(),
+            target_points: spec.targets.iter().map(|&t| scans[t].world.len()).sum(),
+            params: spec.params,
+            origin,
+            memory,
+            denoise: outcome.report,
+            load_s,
+            write_s,
+            inter_scan,
+            inter_scan_s,
+            outputs,
+            poses: poses_output,
+            notes,
+            points,
+            tiles,
+        },
+        staged,
+    ))
 }
 
-/// Denoises a tiled job ([`crate::tiles`]): the planning pass, then every tile in turn
-/// (each tile's flow in parallel), each with its memory estimated first.
-fn denoise_tiled(
-    inputs: &[ScanInput<'_>],
-    spec: &JobSpec,
+/// A tiled job ([`crate::tiles`]) after its planning pass: its tiles can be run one by
+/// one ([`TiledJob::run_tile`], also a few in one process of a sharded run) and their
+/// results written as the job's outputs ([`TiledJob::write`]).
+pub struct TiledJob {
+    prepared: Prepared,
+    plan: pipeline::Plan,
+    layout: tiles::Layout,
+    buckets: tiles::StartBuckets,
     size: f64,
-    memory: &MemoryCheck,
-    observer: &dyn Observer,
-    watch: &dyn Observer,
-) -> Result<(pipeline::Outcome, TilesReport), pipeline::PipelineError> {
-    observer.phase("planning the tiles");
-    let clock = Instant::now();
-    let mut plan = pipeline::plan(inputs, &spec.targets, &spec.params, watch)?;
-    let layout = tiles::layout(plan.input_positions(), size);
-    let buckets = tiles::StartBuckets::new(plan.rows(), size, |t| plan.start_position(t));
-    let halo = plan.halo();
-    let plan_s = clock.elapsed().as_secs_f64();
-    let all_points: u64 = inputs.iter().map(|s| s.points.len() as u64).sum();
-    let mut results = Vec::with_capacity(layout.len());
-    let mut reports = Vec::with_capacity(layout.len());
-    for (index, (cell, interior)) in layout.cells.iter().zip(&layout.interior).enumerate() {
-        let (rows, mask) =
-            buckets.tile_rows(*cell, interior, halo.width, |t| plan.start_position(t));
+    plan_s: f64,
+}
+
+impl TiledJob {
+    /// The planning pass over `prepared` (the job `spec`), and the tile layout for cubes
+    /// of edge `size`.
+    pub fn plan(
+        prepared: Prepared,
+        spec: &JobSpec,
+        size: f64,
+        options: &RunOptions<'_>,
+        observer: &dyn Observer,
+    ) -> Result<TiledJob, JobError> {
+        let watch = Cancellable {
+            inner: observer,
+            cancel: options.cancel,
+        };
+        observer.phase("planning the tiles");
+        let clock = Instant::now();
+        let plan = match pipeline::plan(&prepared.inputs(), &spec.targets, &spec.params, &watch) {
+            Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
+            other => other?,
+        };
+        let layout = tiles::layout(plan.input_positions(), size);
+        let buckets = tiles::StartBuckets::new(plan.rows(), size, |t| plan.start_position(t));
+        Ok(TiledJob {
+            prepared,
+            plan,
+            layout,
+            buckets,
+            size,
+            plan_s: clock.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// The job's tiles.
+    pub fn layout(&self) -> &tiles::Layout {
+        &self.layout
+    }
+
+    /// The halo every tile takes.
+    pub fn halo(&self) -> pipeline::Halo {
+        self.plan.halo()
+    }
+
+    /// Runs the tile `index` (of [`TiledJob::layout`]), its memory estimated first.
+    pub fn run_tile(
+        &mut self,
+        index: usize,
+        options: &RunOptions<'_>,
+        observer: &dyn Observer,
+    ) -> Result<(TileReport, pipeline::TileResult), JobError> {
+        let watch = Cancellable {
+            inner: observer,
+            cancel: options.cancel,
+        };
+        let cell = self.layout.cells[index];
+        let interior = &self.layout.interior[index];
+        let plan = &self.plan;
+        let (rows, mask) = self
+            .buckets
+            .tile_rows(cell, interior, plan.halo().width, |t| {
+                plan.start_position(t)
+            });
+        let all_points: u64 = self
+            .prepared
+            .scans
+            .iter()
+            .map(|s| s.world.len() as u64)
+            .sum();
         let estimated_bytes = resources::tile_bytes(
             rows.len() as u64,
-            memory.estimate.max_entries_per_point,
-            inputs.len() as u64,
+            self.prepared.memory.estimate.max_entries_per_point,
+            self.prepared.scans.len() as u64,
             all_points,
         );
         observer.phase(&format!(
             "tile {}/{}: {} + {} halo points",
             index + 1,
-            layout.len(),
+            self.layout.len(),
             interior.len(),
             rows.len() - interior.len()
         ));
-        let result = plan.run_tile(&rows, &mask, watch)?;
-        reports.push(TileReport {
+        let result = match self.plan.run_tile(&rows, &mask, &watch) {
+            Err(pipeline::PipelineError::Cancelled) => return Err(JobError::Interrupted),
+            other => other?,
+        };
+        let report = TileReport {
             index,
-            cell: *cell,
+            cell,
             interior: interior.len(),
             halo: rows.len() - interior.len(),
             seconds: result.lists_s + result.flow_s,
             estimated_bytes,
             peak_rss_bytes: resources::peak_rss_bytes(),
-        });
-        results.push(result);
+        };
+        Ok((report, result))
     }
-    let outcome = plan
-        .outcome(inputs, &spec.targets, &results)
-        .map_err(|e| pipeline::PipelineError::Tiles(e.to_string()))?;
-    Ok((
-        outcome,
-        TilesReport {
-            size,
+
+    /// The job's outcome from every tile's `results` (in any order), written as
+    /// [`write_outcome`] writes an untiled job's: staged, for the caller to rename into
+    /// place. `reports` are the tiles' report lines (in tile order).
+    pub fn write(
+        self,
+        spec: &JobSpec,
+        options: &RunOptions<'_>,
+        results: &[pipeline::TileResult],
+        reports: Vec<TileReport>,
+        observer: &dyn Observer,
+    ) -> Result<(JobReport, Vec<Staged>), JobError> {
+        let halo = self.plan.halo();
+        let outcome = self
+            .plan
+            .outcome(&self.prepared.inputs(), &spec.targets, results)
+            .map_err(|e| pipeline::PipelineError::Tiles(e.to_string()))?;
+        let tiles = TilesReport {
+            size: self.size,
             halo,
-            plan_s,
+            plan_s: self.plan_s,
             tiles: reports,
-        },
-    ))
+        };
+        write_outcome(spec, options, self.prepared, outcome, Some(tiles), observer)
+    }
 }
 
 /// The pose after the rigid correction `m` of the registration, which moved the scan's

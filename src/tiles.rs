@@ -8,13 +8,16 @@
 //! (`docs/algorithm.md`, "Tiles").
 //!
 //! This module holds the geometry: which tile a point belongs to ([`layout`]) and which
-//! points a tile's halo takes ([`StartBuckets::tile_rows`]).
+//! points a tile's halo takes ([`StartBuckets::tile_rows`]); and the binary format of one
+//! tile's results ([`write_result`], [`read_result`]), the part file of a tile's work unit
+//! in a sharded run (`docs/cluster.md`, "Tiles as work units").
 
 use std::collections::{BTreeMap, HashMap};
+use std::io::{Read, Write};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use crate::pipeline::Halo;
+use crate::pipeline::{Halo, IterationStats, PointState, StatSums, Status, TileResult};
 
 /// A tile's place on the grid: `floor(p / size)` per axis.
 pub type Cell = [i64; 3];
@@ -132,7 +135,7 @@ impl StartBuckets {
 }
 
 /// What the run report says about one tile.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TileReport {
     /// Its index among the job's tiles (ascending cells).
     pub index: usize,
@@ -163,6 +166,191 @@ pub struct TilesReport {
     pub plan_s: f64,
     /// The tiles run, ascending.
     pub tiles: Vec<TileReport>,
+}
+
+/// The first bytes of a tile's result file: its format and version.
+pub const RESULT_MAGIC: &[u8; 16] = b"beltrami-tile/1\n";
+
+/// Why a tile's result file cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum TileFormatError {
+    /// Reading failed or the file ended early.
+    #[error("cannot read the tile result: {0}")]
+    Io(#[from] std::io::Error),
+    /// Not a tile result of this version.
+    #[error("not a tile result of format '{}' (it starts with {found:?})", String::from_utf8_lossy(&RESULT_MAGIC[..15]))]
+    Magic {
+        /// Its first bytes.
+        found: Vec<u8>,
+    },
+    /// A field is out of range.
+    #[error("bad tile result: {what}")]
+    Bad {
+        /// Which field, with its value.
+        what: String,
+    },
+}
+
+fn status_code(s: Status) -> u8 {
+    match s {
+        Status::Moved => 0,
+        Status::HeldNoCoverage => 1,
+        Status::Degenerate => 2,
+        Status::NonFinite => 3,
+    }
+}
+
+fn status_of(code: u8) -> Option<Status> {
+    Some(match code {
+        0 => Status::Moved,
+        1 => Status::HeldNoCoverage,
+        2 => Status::Degenerate,
+        3 => Status::NonFinite,
+        _ => return None,
+    })
+}
+
+/// Writes a tile's results (`docs/cluster.md` gives the layout): [`RESULT_MAGIC`]; the
+/// point count and iteration count (u64); per point its target row (u32), final position,
+/// normal (3 × f64 each), planarity (f64), last-iteration channels (u16) and status (u8);
+/// the slab points, neighbour-list entries and bytes (u64), the lists' and flow's seconds
+/// (f64); per iteration the 14 fields of [`IterationStats`] and the 3 of [`StatSums`] in
+/// declaration order (counts as u64, the rest f64). Little-endian; floats bit for bit.
+pub fn write_result(w: &mut impl Write, r: &TileResult) -> std::io::Result<()> {
+    let u = |w: &mut dyn Write, v: u64| w.write_all(&v.to_le_bytes());
+    let f = |w: &mut dyn Write, v: f64| w.write_all(&v.to_le_bytes());
+    w.write_all(RESULT_MAGIC)?;
+    u(w, r.rows.len() as u64)?;
+    u(w, r.stats.len() as u64)?;
+    for k in 0..r.rows.len() {
+        w.write_all(&r.rows[k].to_le_bytes())?;
+        for v in r.positions[k].iter().chain(&r.normals[k]) {
+            f(w, *v)?;
+        }
+        f(w, r.planarity[k])?;
+        w.write_all(&r.last[k].channels.to_le_bytes())?;
+        w.write_all(&[status_code(r.last[k].status)])?;
+    }
+    u(w, r.slab_points as u64)?;
+    u(w, r.neighbor_entries as u64)?;
+    u(w, r.neighbor_bytes as u64)?;
+    f(w, r.lists_s)?;
+    f(w, r.flow_s)?;
+    for (s, m) in r.stats.iter().zip(&r.sums) {
+        u(w, s.iteration as u64)?;
+        f(w, s.mean_abs_delta)?;
+        f(w, s.max_abs_delta)?;
+        for v in [
+            s.moved,
+            s.held_no_coverage,
+            s.degenerate_normal,
+            s.non_finite,
+            s.multi_channel,
+        ] {
+            u(w, v as u64)?;
+        }
+        f(w, s.mean_channels)?;
+        u(w, s.thin_part as u64)?;
+        u(w, s.smaller_radius as u64)?;
+        u(w, s.scan_triangulated)?;
+        u(w, s.point_triangulated)?;
+        f(w, m.delta)?;
+        u(w, m.channels as u64)?;
+        u(w, m.rows as u64)?;
+    }
+    Ok(())
+}
+
+/// Reads what [`write_result`] wrote; refuses another format, a short file or trailing bytes.
+pub fn read_result(r: &mut impl Read) -> Result<TileResult, TileFormatError> {
+    let mut magic = [0u8; 16];
+    r.read_exact(&mut magic)?;
+    if &magic != RESULT_MAGIC {
+        return Err(TileFormatError::Magic {
+            found: magic.to_vec(),
+        });
+    }
+    fn bytes<const N: usize>(r: &mut (impl Read + ?Sized)) -> std::io::Result<[u8; N]> {
+        let mut b = [0u8; N];
+        r.read_exact(&mut b)?;
+        Ok(b)
+    }
+    let u = |r: &mut dyn Read| -> std::io::Result<u64> { Ok(u64::from_le_bytes(bytes(&mut *r)?)) };
+    let f = |r: &mut dyn Read| -> std::io::Result<f64> { Ok(f64::from_le_bytes(bytes(&mut *r)?)) };
+    let size = |v: u64, what: &str| {
+        usize::try_from(v).map_err(|_| TileFormatError::Bad {
+            what: format!("{what} = {v}"),
+        })
+    };
+    let points = size(u(r)?, "point count")?;
+    let iterations = size(u(r)?, "iteration count")?;
+    let mut out = TileResult::default();
+    for _ in 0..points {
+        out.rows.push(u32::from_le_bytes(bytes(r)?));
+        let mut v = [0.0; 7];
+        for x in &mut v {
+            *x = f(r)?;
+        }
+        out.positions.push([v[0], v[1], v[2]]);
+        out.normals.push([v[3], v[4], v[5]]);
+        out.planarity.push(v[6]);
+        let channels = u16::from_le_bytes(bytes(r)?);
+        let [code] = bytes::<1>(r)?;
+        let status = status_of(code).ok_or_else(|| TileFormatError::Bad {
+            what: format!("point status code {code}"),
+        })?;
+        out.last.push(PointState { channels, status });
+    }
+    out.slab_points = size(u(r)?, "slab points")?;
+    out.neighbor_entries = size(u(r)?, "neighbour entries")?;
+    out.neighbor_bytes = size(u(r)?, "neighbour bytes")?;
+    out.lists_s = f(r)?;
+    out.flow_s = f(r)?;
+    for _ in 0..iterations {
+        let mut s = IterationStats {
+            iteration: size(u(r)?, "iteration")?,
+            mean_abs_delta: f(r)?,
+            max_abs_delta: f(r)?,
+            ..IterationStats::default()
+        };
+        s.moved = size(u(r)?, "moved")?;
+        s.held_no_coverage = size(u(r)?, "held")?;
+        s.degenerate_normal = size(u(r)?, "degenerate")?;
+        s.non_finite = size(u(r)?, "non-finite")?;
+        s.multi_channel = size(u(r)?, "multi-channel")?;
+        s.mean_channels = f(r)?;
+        s.thin_part = size(u(r)?, "thin part")?;
+        s.smaller_radius = size(u(r)?, "smaller radius")?;
+        s.scan_triangulated = u(r)?;
+        s.point_triangulated = u(r)?;
+        out.stats.push(s);
+        out.sums.push(StatSums {
+            delta: f(r)?,
+            channels: size(u(r)?, "channels")?,
+            rows: size(u(r)?, "rows")?,
+        });
+    }
+    let mut rest = [0u8; 1];
+    if r.read(&mut rest)? != 0 {
+        return Err(TileFormatError::Bad {
+            what: "bytes after the last iteration".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// The cells of a tiled job's tiles (ascending), from its scans' positions alone (no
+/// flow): what [`crate::shard::units`] numbers. The same cells as the planning pass's
+/// [`layout`], since both cut the target points as given in the job's local frame.
+pub fn job_cells(
+    spec: &crate::io::config::JobSpec,
+    size: f64,
+) -> Result<Vec<Cell>, crate::job::JobError> {
+    let input = crate::job::target_positions(spec)?;
+    let mut cells: Vec<Cell> = input.iter().map(|p| cell_of(p, size)).collect();
+    cells.sort_unstable();
+    cells.dedup();
+    Ok(cells)
 }
 
 #[cfg(test)]
@@ -217,5 +405,73 @@ mod tests {
         // A halo wider than the line takes all of it.
         let (all, _) = buckets.tile_rows(l.cells[k], &l.interior[k], 10.0, |t| pts[t]);
         assert_eq!(all.len(), pts.len());
+    }
+
+    #[test]
+    fn tile_results_round_trip_bit_for_bit() {
+        let stats = IterationStats {
+            iteration: 1,
+            mean_abs_delta: 0.25,
+            max_abs_delta: 1.5,
+            moved: 3,
+            held_no_coverage: 1,
+            degenerate_normal: 0,
+            non_finite: 0,
+            multi_channel: 2,
+            mean_channels: 1.75,
+            thin_part: 1,
+            smaller_radius: 0,
+            scan_triangulated: 7,
+            point_triangulated: 9,
+        };
+        let r = TileResult {
+            rows: vec![3, 8],
+            positions: vec![[0.1, -0.2, 1e-300], [f64::MAX, -0.0, 3.0]],
+            normals: vec![[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]],
+            planarity: vec![0.01, 0.5],
+            last: vec![
+                PointState {
+                    channels: 2,
+                    status: Status::Moved,
+                },
+                PointState {
+                    channels: 0,
+                    status: Status::Degenerate,
+                },
+            ],
+            stats: vec![
+                stats.clone(),
+                IterationStats {
+                    iteration: 2,
+                    ..stats
+                },
+            ],
+            sums: vec![
+                StatSums {
+                    delta: 0.75,
+                    channels: 7,
+                    rows: 4,
+                };
+                2
+            ],
+            slab_points: 1,
+            neighbor_entries: 40,
+            neighbor_bytes: 400,
+            lists_s: 0.5,
+            flow_s: 1.25,
+        };
+        let mut bytes = Vec::new();
+        write_result(&mut bytes, &r).unwrap();
+        assert_eq!(bytes.len(), 16 + 16 + 2 * 63 + 40 + 2 * 17 * 8);
+        assert_eq!(read_result(&mut bytes.as_slice()).unwrap(), r);
+        // Truncated, extended or of another version: refused.
+        assert!(read_result(&mut &bytes[..bytes.len() - 1]).is_err());
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert!(read_result(&mut longer.as_slice()).is_err());
+        let mut other = bytes.clone();
+        other[14] = b'2';
+        let e = read_result(&mut other.as_slice()).unwrap_err().to_string();
+        assert!(e.contains("beltrami-tile/1"), "{e}");
     }
 }

@@ -265,27 +265,48 @@ fn run(a: RunArgs) -> Result<i32> {
     let cfg = config::load_config(&a.config)?;
     let mut jobs = select_jobs(&cfg, &a.jobs)?;
     let threads = init_threads(a.common.threads)?;
+    let mut sharded = None;
     if let Some(s) = a.shard {
-        let units = shard::units(&jobs);
-        let mine: Vec<usize> = units
-            .iter()
-            .filter(|u| s.selects(u))
-            .map(|u| u.job)
-            .collect();
+        let units = shard::units(&jobs)?;
+        // Per job with units in this shard: the whole job (None) or its tiles here.
+        let mut picked: Vec<(usize, Option<Vec<shard::TileUnit>>)> = Vec::new();
+        for u in units.iter().filter(|u| s.selects(u)) {
+            match (u.tile, picked.last_mut()) {
+                (Some(t), Some((j, Some(tiles)))) if *j == u.job => tiles.push(t),
+                (t, _) => picked.push((u.job, t.map(|t| vec![t]))),
+            }
+        }
         if !a.common.quiet {
-            let names: Vec<String> = mine
+            let names: Vec<String> = picked
                 .iter()
-                .map(|&j| format!("'{}'", jobs[j].name))
+                .map(|(j, tiles)| match tiles {
+                    None => format!("'{}'", jobs[*j].name),
+                    Some(t) => format!(
+                        "'{}' (tiles {} of {})",
+                        jobs[*j].name,
+                        t.iter()
+                            .map(|t| t.index.to_string())
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        t[0].tiles
+                    ),
+                })
                 .collect();
+            let mine = units.iter().filter(|u| s.selects(u)).count();
             say!(
                 "shard {s}: {} of {} work units{}{}",
-                mine.len(),
+                mine,
                 units.len(),
                 if names.is_empty() { "" } else { ": jobs " },
                 names.join(", ")
             );
         }
-        jobs = mine.into_iter().map(|j| jobs[j].clone()).collect();
+        let (selected, tiles): (Vec<JobSpec>, Vec<_>) = picked
+            .into_iter()
+            .map(|(j, t)| (jobs[j].clone(), t))
+            .unzip();
+        jobs = selected;
+        sharded = Some(Sharded { shard: s, tiles });
     }
     run_jobs(
         Some(cfg.path.clone()),
@@ -293,8 +314,15 @@ fn run(a: RunArgs) -> Result<i32> {
         &a.common,
         threads,
         a.skip_existing,
-        a.shard,
+        sharded.as_ref(),
     )
+}
+
+/// A sharded run's selection: per job run, `None` (the whole job is a unit of this shard)
+/// or the tiles of it that are.
+struct Sharded {
+    shard: Shard,
+    tiles: Vec<Option<Vec<shard::TileUnit>>>,
 }
 
 /// `beltrami merge`: checks every unit's partial results (nothing written when one is
@@ -313,7 +341,7 @@ fn merge(a: MergeArgs) -> Result<i32> {
         }
         Err(e) => return Err(e.into()),
     };
-    let entries = shard::commit_merge(&ready)?;
+    let entries = shard::commit_merge(&jobs, &ready, a.ascii)?;
     let report = RunReport {
         version: env!("CARGO_PKG_VERSION").to_string(),
         config: Some(cfg.path.clone()),
@@ -325,13 +353,17 @@ fn merge(a: MergeArgs) -> Result<i32> {
     };
     if let Some(path) = &a.report {
         let mut json = serde_json::to_value(&report).context("cannot encode the report")?;
-        json["jobs"] = serde_json::Value::Array(entries);
+        json["jobs"] = serde_json::Value::Array(entries.clone());
         write_json(path, &json, "report")?;
     }
     if !a.quiet {
-        for r in &ready {
-            for p in &r.report.parts {
-                say!("job '{}': wrote {}", r.report.job, p.output.display());
+        for e in &entries {
+            for o in e["outputs"].as_array().into_iter().flatten() {
+                say!(
+                    "job '{}': wrote {}",
+                    e["name"].as_str().unwrap_or("?"),
+                    o["path"].as_str().unwrap_or("?")
+                );
             }
         }
         say!(
@@ -411,8 +443,9 @@ fn run_jobs(
     common: &Common,
     threads: usize,
     skip_existing: bool,
-    shard: Option<Shard>,
+    sharded: Option<&Sharded>,
 ) -> Result<i32> {
+    let shard = sharded.map(|s| s.shard);
     if let Some(path) = &common.report {
         check_report_path(path, config.as_deref(), jobs)?;
     }
@@ -468,6 +501,47 @@ fn run_jobs(
         update_report(common, &report);
         let observer = BarObserver::new(&spec.name, show);
         let clock = Instant::now();
+        let tile_units = sharded
+            .and_then(|s| s.tiles.get(i))
+            .and_then(|t| t.as_deref());
+        if let (Some(sh), Some(tiles)) = (sharded, tile_units) {
+            // Tiles of a tiled job: each writes its own part file and partial report.
+            let result = shard::run_tiles(spec, sh.shard, tiles, &fingerprint, &options, &observer);
+            observer.finish();
+            let seconds = clock.elapsed().as_secs_f64();
+            report.jobs[i] = match result {
+                Ok(parts) => JobEntry {
+                    seconds,
+                    fingerprint: Some(fingerprint),
+                    outputs: parts
+                        .iter()
+                        .filter_map(|p| OutputFile::of(p).ok())
+                        .collect(),
+                    ..JobEntry::new(&spec.name, JobStatus::Succeeded)
+                },
+                Err(shard::ShardError::Job { source, .. })
+                    if matches!(*source, job::JobError::Interrupted) =>
+                {
+                    JobEntry {
+                        seconds,
+                        error: Some(source.to_string()),
+                        ..JobEntry::new(&spec.name, JobStatus::Interrupted)
+                    }
+                }
+                Err(e) => {
+                    let msg = format!("{:#}", anyhow::Error::new(e));
+                    say!("error: job '{}': {msg}", spec.name);
+                    JobEntry {
+                        error: Some(msg),
+                        seconds,
+                        fingerprint: Some(fingerprint),
+                        ..JobEntry::new(&spec.name, JobStatus::Failed)
+                    }
+                }
+            };
+            update_report(common, &report);
+            continue;
+        }
         let mut result = job::run_job_with(spec, &options, &observer);
         observer.finish();
         let seconds = clock.elapsed().as_secs_f64();

@@ -114,3 +114,158 @@ fn bad_tiles_are_refused_naming_the_field() {
         stderr(&out)
     );
 }
+
+/// Every file under `dir` that is not a part or partial report, with its bytes.
+fn final_outputs(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    outputs(dir)
+        .into_iter()
+        .filter(|(p, _)| !p.components().any(|c| c.as_os_str() == ".beltrami-parts"))
+        .collect()
+}
+
+fn ok(args: &[&str]) -> std::process::Output {
+    let out = beltrami(args);
+    assert!(
+        out.status.success(),
+        "beltrami {args:?}: {:?}\n{}",
+        out.status.code(),
+        stderr(&out)
+    );
+    out
+}
+
+/// The tile lines of a run report's only job.
+fn tile_lines(report: &Path) -> Vec<serde_json::Value> {
+    let json: serde_json::Value = serde_json::from_slice(&bytes(report)).unwrap();
+    json["jobs"][0]["report"]["tiles"]["tiles"]
+        .as_array()
+        .unwrap()
+        .clone()
+}
+
+#[test]
+fn sharded_tiles_then_merge_give_the_bytes_of_one_run() {
+    let set = synth_set(CUBE, 0.01, 4, 24, 3, "");
+    let dir = set.dir.path();
+    let plain = variant(&set, "plain", "");
+    ok(&["run", s(&plain), "--quiet"]);
+    let expected = outputs(&dir.join("plain"));
+    assert!(expected.len() >= 5, "{expected:?}");
+    let tiles = "    tiles: { size: 0.9 }\n";
+    let one = variant(&set, "one", tiles);
+    let one_report = dir.join("one.json");
+    ok(&["run", s(&one), "--quiet", "--report", s(&one_report)]);
+    assert!(outputs(&dir.join("one")) == expected);
+    let count = tile_lines(&one_report).len();
+    assert!(count >= 4, "{count} tiles");
+    for n in 1..=5 {
+        let name = format!("n{n}");
+        let cfg = variant(&set, &name, tiles);
+        let mut ran = 0;
+        for k in 1..=n {
+            let out = ok(&["run", s(&cfg), "--shard", &format!("{k}/{n}")]);
+            let msg = stderr(&out);
+            let line = msg.lines().find(|l| l.starts_with("shard ")).unwrap();
+            let mine: usize = line
+                .split_whitespace()
+                .nth(2)
+                .unwrap()
+                .parse()
+                .unwrap_or_else(|_| panic!("{line}"));
+            assert!(line.contains(&format!("of {count} work units")), "{line}");
+            ran += mine;
+        }
+        assert_eq!(ran, count, "n = {n}");
+        // The shards wrote no final output.
+        assert!(final_outputs(&dir.join(&name)).is_empty(), "n = {n}");
+        let report = dir.join(format!("{name}.json"));
+        ok(&["merge", s(&cfg), "--quiet", "--report", s(&report)]);
+        let got = final_outputs(&dir.join(&name));
+        assert_eq!(
+            got.iter().map(|(p, _)| p).collect::<Vec<_>>(),
+            expected.iter().map(|(p, _)| p).collect::<Vec<_>>()
+        );
+        for ((a, x), (_, y)) in expected.iter().zip(&got) {
+            assert!(
+                x == y,
+                "n = {n}: {} differs from the untiled job's",
+                a.display()
+            );
+        }
+        // The merged report has a line per tile, as the one-process run's.
+        let lines = tile_lines(&report);
+        let key = |l: &serde_json::Value| {
+            (
+                l["index"].clone(),
+                l["cell"].clone(),
+                l["interior"].clone(),
+                l["halo"].clone(),
+            )
+        };
+        assert_eq!(
+            lines.iter().map(key).collect::<Vec<_>>(),
+            tile_lines(&one_report).iter().map(key).collect::<Vec<_>>()
+        );
+        assert!(lines.iter().all(|l| l["seconds"].as_f64().unwrap() > 0.0));
+    }
+}
+
+#[test]
+fn merge_names_missing_tiles_refuses_tampered_or_failed_ones() {
+    let set = synth_set(CUBE, 0.01, 4, 16, 5, "");
+    let dir = set.dir.path();
+    let cfg = variant(&set, "t", "    tiles: { size: 0.9 }\n");
+    let out = dir.join("t");
+    ok(&["run", s(&cfg), "--shard", "1/3", "--quiet"]);
+    ok(&["run", s(&cfg), "--shard", "3/3", "--quiet"]);
+    // Shard 2/3's tiles are missing: named by job and cell; nothing written.
+    let refused = beltrami(&["merge", s(&cfg)]);
+    assert_eq!(refused.status.code(), Some(1), "{}", stderr(&refused));
+    let msg = stderr(&refused);
+    assert!(
+        msg.contains("unit 1 (job 'synth', tile [") && msg.contains("]): no partial report"),
+        "{msg}"
+    );
+    assert!(
+        !msg.contains("unit 0 ") && !msg.contains("unit 2 "),
+        "{msg}"
+    );
+    assert!(final_outputs(&out).is_empty());
+    // Shard 2/3 fails (a memory budget too small for the job): merge still refuses, naming
+    // the failure.
+    let failed = beltrami(&["run", s(&cfg), "--shard", "2/3", "--max-memory", "1K"]);
+    assert_eq!(failed.status.code(), Some(1), "{}", stderr(&failed));
+    let msg = stderr(&beltrami(&["merge", s(&cfg)]));
+    assert!(
+        msg.contains("tile [") && msg.contains("its last shard run (2/3) failed"),
+        "{msg}"
+    );
+    assert!(final_outputs(&out).is_empty());
+    // Rerun it alone: the merge succeeds, and again with the same bytes.
+    ok(&["run", s(&cfg), "--shard", "2/3", "--quiet"]);
+    ok(&["merge", s(&cfg), "--quiet"]);
+    let first = final_outputs(&out);
+    assert!(first.len() >= 5);
+    ok(&["merge", s(&cfg), "--quiet"]);
+    assert!(
+        first == final_outputs(&out),
+        "a second merge changed the outputs"
+    );
+    // A tile's part file changed after its partial report: refused, outputs untouched.
+    let part = files_under(&out)
+        .into_iter()
+        .find(|p| p.to_string_lossy().ends_with(".bin"))
+        .unwrap();
+    let mut changed = bytes(&part);
+    let last = changed.len() - 1;
+    changed[last] ^= 1;
+    std::fs::write(&part, changed).unwrap();
+    let refused = beltrami(&["merge", s(&cfg)]);
+    assert_eq!(refused.status.code(), Some(1));
+    let msg = stderr(&refused);
+    assert!(
+        msg.contains("tile [") && msg.contains("differs from the part its partial report records"),
+        "{msg}"
+    );
+    assert!(first == final_outputs(&out));
+}
