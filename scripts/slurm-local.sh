@@ -1,19 +1,26 @@
 #!/usr/bin/env bash
 # Stands up a one-node Slurm cluster on this machine (Debian's slurm-wlm and munge, the
-# daemons started directly as root, no systemd), runs a sharded beltrami batch on it as a
-# job array (one `run --shard K/N` per task) plus a dependent `merge` job, and checks the
-# merged outputs byte for byte against one single-process `beltrami run` of the same config.
+# daemons started directly as root, no systemd), runs the bundled bunny (configs/bunny.yaml)
+# as a tiled job on it, one tile per work unit, as a job array (one `run --shard K/N` per
+# task) plus a dependent `merge` job, and checks the merged outputs byte for byte against
+# one single-process `beltrami run` of the untiled bunny.
 #
 #   sudo scripts/slurm-local.sh            # exits non-zero on any mismatch or failure
 #
-# Environment: TASKS (array size, default 4), JOBS (jobs in the batch, default 5),
-# WORK (folder for the batch, default a new temporary one), KEEP_SLURM=1 (leave the
-# daemons running at the end). CARGO_TARGET_DIR and CARGO_BUILD_JOBS are honoured for
-# the build. Optional: not part of .ci/run. See docs/cluster.md.
+# Environment: TASKS (array size, at least 4, default 4), TILE (the tiles' cube edge in
+# metres, default 1: the grid's planes through the local origin cut the bunny into 4 tiles),
+# WAIT (seconds to wait for a Slurm job, default 3600), RERUN=0 (skip losing one task's
+# tile and rerunning that task alone), WORK (folder for the runs, default a new temporary
+# one), KEEP_SLURM=1 (leave the daemons running at the end). CARGO_TARGET_DIR and
+# CARGO_BUILD_JOBS are honoured for the build. Each bunny tile's halo covers most of the
+# bunny, so a tile costs about one whole bunny job. Optional: not part of .ci/run. See
+# docs/cluster.md.
 set -euo pipefail
 
 TASKS=${TASKS:-4}
-JOBS=${JOBS:-5}
+TILE=${TILE:-1}
+WAIT=${WAIT:-3600}
+RERUN=${RERUN:-1}
 repo=$(cd "$(dirname "$0")/.." && pwd)
 say() { printf 'slurm-local: %s\n' "$*" >&2; }
 die() { say "FAIL: $*"; exit 1; }
@@ -112,44 +119,36 @@ bin="${CARGO_TARGET_DIR:-$repo/target}/release/beltrami"
 case "$bin" in /*) ;; *) bin="$repo/$bin" ;; esac
 [ -x "$bin" ] || die "no binary at $bin"
 
-# --- the batch ----------------------------------------------------------------------------
+# --- the bunny, tiled --------------------------------------------------------------------
 # The work folder must be on a file system that every task sees at the same path: here,
 # one node, any local folder.
 work=${WORK:-$(mktemp -d /tmp/beltrami-slurm.XXXXXX)}
-mkdir -p "$work"
+mkdir -p "$work/ref" "$work/sharded"
 chmod 755 "$work"
 say "work folder $work"
-"$bin" synth --shape sphere --views 3 --rays 40 --noise 1% --seed 11 -o "$work/sphere" >/dev/null
-"$bin" synth --shape cad --views 4 --rays 40 --noise 1% --seed 12 -o "$work/cad" >/dev/null
+# configs/bunny.yaml twice, its scans by absolute path, outputs under each tree's out/:
+# ref/ untiled for the single-process run, sharded/ tiled (cubes of edge TILE metres on a
+# grid from the job's local origin) for the array.
+conf=$repo/data/bunny/bun.conf
+sed -e "s#stanford_conf: ../data/bunny/bun.conf#stanford_conf: $conf#" \
+    "$repo/configs/bunny.yaml" >"$work/ref/bunny.yaml"
+sed -e "s#stanford_conf: ../data/bunny/bun.conf#stanford_conf: $conf#" \
+    -e "s#^    denoise: all\$#&\n    tiles: { size: $TILE }#" \
+    "$repo/configs/bunny.yaml" >"$work/sharded/bunny.yaml"
+grep -q "stanford_conf: $conf" "$work/ref/bunny.yaml" || die "cannot point the config at $conf"
+grep -q "tiles: { size: $TILE }" "$work/sharded/bunny.yaml" || die "cannot add tiles to the config"
+"$bin" check "$work/sharded/bunny.yaml" >/dev/null || die "the tiled config does not check (see: $bin check $work/sharded/bunny.yaml)"
+# A shard beyond every unit runs nothing and says how many units (tiles) there are.
+units=$("$bin" run "$work/sharded/bunny.yaml" --shard 1000000/1000000 2>&1 |
+    sed -n 's#^shard [0-9/]*: 0 of \([0-9]*\) work units.*#\1#p')
+[ -n "$units" ] && [ "$units" -ge 4 ] || die "the tiled bunny has '${units:-?}' tiles, fewer than 4 (TILE=$TILE)"
+[ "$TASKS" -ge 4 ] || die "TASKS=$TASKS: the check wants an array of at least 4 tasks"
+say "tiled bunny: $units tiles (tiles: { size: $TILE }), $TASKS array tasks"
 
-# The same config in two trees of the same depth, so paths relative to the config match:
-# ref/ for the single-process run, sharded/ for the array.
-scans_of() { # the scans of a synth set's job, with paths relative to a tree's config
-    awk -v set="$1" '/^    denoise:/ { on = 0 } on { sub(/path: /, "path: ../" set "/"); print } /^    scans:/ { on = 1 }' \
-        "$work/$1/set.yaml"
-}
-write_batch() {
-    local tree=$work/$1
-    mkdir -p "$tree"
-    {
-        printf 'version: 1\nparams:\n  flow: { iterations: 3 }\njobs:\n'
-        for j in $(seq 0 $((JOBS - 1))); do
-            local set=sphere
-            [ $((j % 2)) = 1 ] && set=cad
-            printf '  - name: job%d\n' "$j"
-            [ "$j" = 2 ] && printf '    params: { flow: { iterations: 2 } }\n'
-            printf '    scans:\n'
-            scans_of "$set"
-            printf '    output: { merged: out/job%d/denoised.ply, per_scan_dir: out/job%d/scans }\n' "$j" "$j"
-        done
-    } >"$tree/batch.yaml"
-}
-write_batch ref
-write_batch sharded
-"$bin" check "$work/ref/batch.yaml" >/dev/null || die "the batch config does not check (see: $bin check $work/ref/batch.yaml)"
-
-say "reference: one single-process run"
-"$bin" run "$work/ref/batch.yaml" --quiet --report "$work/ref/report.json"
+say "reference: one single-process untiled run"
+clock=$SECONDS
+"$bin" run "$work/ref/bunny.yaml" --quiet --report "$work/ref/report.json"
+say "reference took $((SECONDS - clock)) s"
 
 # --- the array and the merge (the scripts of docs/cluster.md) -----------------------------
 cat >"$work/shard.sbatch" <<EOF
@@ -159,7 +158,7 @@ cat >"$work/shard.sbatch" <<EOF
 #SBATCH --cpus-per-task=1
 #SBATCH --output=$work/logs/shard-%A_%a.out
 set -euo pipefail
-exec "$bin" run "$work/sharded/batch.yaml" \\
+exec "$bin" run "$work/sharded/bunny.yaml" \\
     --shard "\$SLURM_ARRAY_TASK_ID/\${SHARDS:-\$SLURM_ARRAY_TASK_COUNT}" \\
     --threads "\${SLURM_CPUS_PER_TASK:-1}" \\
     --report "$work/logs/shard-\$SLURM_ARRAY_TASK_ID.json"
@@ -170,7 +169,7 @@ cat >"$work/merge.sbatch" <<EOF
 #SBATCH --cpus-per-task=1
 #SBATCH --output=$work/logs/merge-%j.out
 set -euo pipefail
-exec "$bin" merge "$work/sharded/batch.yaml" --report "$work/sharded/report.json"
+exec "$bin" merge "$work/sharded/bunny.yaml" --report "$work/sharded/report.json"
 EOF
 mkdir -p "$work/logs"
 array=$(sbatch --parsable "$work/shard.sbatch")
@@ -181,7 +180,7 @@ say "submitted array job $array ($TASKS tasks) and merge job $merge (afterok:$ar
 
 job_state() { scontrol show job "$1" 2>/dev/null | sed -n 's/.*JobState=\([A-Z_]*\).*/\1/p' | head -1; }
 wait_for() { # waits until job $1 completes; fails if it or a job it depends on fails
-    local deadline=$((SECONDS + 900)) state
+    local deadline=$((SECONDS + WAIT)) state
     while :; do
         state=$(job_state "$1")
         case "$state" in
@@ -216,20 +215,27 @@ $(diff <(echo "$ref_files") <(echo "$got_files"))"
         cmp -s "$work/ref/out/$f" "$work/sharded/out/$f" || die "$f differs from the single-process run's"
         n=$((n + 1))
     done <<<"$ref_files"
-    [ "$n" -ge "$JOBS" ] || die "only $n output files"
+    [ "$n" -ge 11 ] || die "only $n output files (the merged cloud and 10 scans expected)"
     statuses=$(grep -o '"status": "[a-z_]*"' "$work/sharded/report.json" | sort | uniq -c | tr -s ' ')
     say "merged report: $statuses"
-    say "OK: $n output files of $JOBS jobs from $TASKS array tasks + merge are byte-identical to the single-process run"
+    tile_lines=$(grep -c '"interior":' "$work/sharded/report.json" || true)
+    [ "$tile_lines" = "$units" ] || die "the merged report has $tile_lines tile lines, not $units"
+    say "OK: $n output files of the bunny, $units tiles from $TASKS array tasks + merge, are byte-identical to the single-process untiled run"
 }
 compare
 
 # --- rerun one task (docs/cluster.md, "Rerunning a failed task") --------------------------
-# Lose task 2's work (its units' partial reports), see merge refuse, rerun task 2 alone.
-find "$work/sharded/out/job1" -name '*.unit.json' -delete
-if "$bin" merge "$work/sharded/batch.yaml" 2>"$work/logs/refused.txt"; then
-    die "merge succeeded with job1's partial results missing"
+# Lose unit 1's work (the second tile's partial report; task 2 holds it), see merge refuse
+# naming the tile, rerun task 2 alone, merge again.
+[ "$RERUN" = 1 ] || { say "RERUN=0: not rerunning a task"; exit 0; }
+lost=$(find "$work/sharded/out" -name '*.tile_*.unit.json' | sort | while read -r f; do
+    grep -q '"index": 1,' "$f" && echo "$f"; done | head -1)
+[ -n "$lost" ] || die "no partial report of tile 1"
+rm "$lost"
+if "$bin" merge "$work/sharded/bunny.yaml" 2>"$work/logs/refused.txt"; then
+    die "merge succeeded with tile 1's partial results missing"
 fi
-grep -q "unit 1 (job 'job1')" "$work/logs/refused.txt" || die "merge did not name the missing unit: $(cat "$work/logs/refused.txt")"
+grep -q "unit 1 (job 'bunny', tile \[" "$work/logs/refused.txt" || die "merge did not name the missing tile: $(cat "$work/logs/refused.txt")"
 say "merge refused as it should: $(sed -n 2p "$work/logs/refused.txt" | sed 's/^ *//')"
 rerun=$(sbatch --parsable --array=2 --export=ALL,SHARDS="$TASKS" "$work/shard.sbatch")
 rerun=${rerun%%;*}

@@ -671,7 +671,7 @@ pub fn plan_merge(jobs: &[JobSpec], ascii: bool) -> Result<Vec<ReadyUnit>, Shard
 /// The partial report at `path` if it is one, for `spec`'s job, succeeded and current;
 /// else why not.
 fn read_current(path: &Path, spec: &JobSpec, ascii: bool) -> Result<PartReport, String> {
-    let text = match std::fs::read(&path) {
+    let text = match std::fs::read(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Err(format!("no partial report ({} is missing)", path.display()))
