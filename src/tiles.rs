@@ -214,7 +214,7 @@ fn status_of(code: u8) -> Option<Status> {
 /// point count and iteration count (u64); per point its target row (u32), final position,
 /// normal (3 × f64 each), planarity (f64), last-iteration channels (u16) and status (u8);
 /// the slab points, neighbour-list entries and bytes (u64), the lists' and flow's seconds
-/// (f64); per iteration the 14 fields of [`IterationStats`] and the 3 of [`StatSums`] in
+/// (f64); per iteration the 13 fields of [`IterationStats`] and the 3 of [`StatSums`] in
 /// declaration order (counts as u64, the rest f64). Little-endian; floats bit for bit.
 pub fn write_result(w: &mut impl Write, r: &TileResult) -> std::io::Result<()> {
     let u = |w: &mut dyn Write, v: u64| w.write_all(&v.to_le_bytes());
@@ -462,7 +462,7 @@ mod tests {
         };
         let mut bytes = Vec::new();
         write_result(&mut bytes, &r).unwrap();
-        assert_eq!(bytes.len(), 16 + 16 + 2 * 63 + 40 + 2 * 17 * 8);
+        assert_eq!(bytes.len(), 16 + 16 + 2 * 63 + 40 + 2 * 16 * 8);
         assert_eq!(read_result(&mut bytes.as_slice()).unwrap(), r);
         // Truncated, extended or of another version: refused.
         assert!(read_result(&mut &bytes[..bytes.len() - 1]).is_err());
