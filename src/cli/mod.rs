@@ -115,8 +115,9 @@ struct RunArgs {
     #[arg(long)]
     skip_existing: bool,
     /// Run only shard K of N: the work units (jobs, and each tile of a tiled job, in
-    /// config order after --job) whose 0-based index modulo N is K − 1, writing partial results under
-    /// `.beltrami-parts/` beside their outputs; `beltrami merge` makes the final outputs.
+    /// config order after --job) whose 0-based index modulo N is K − 1, writing partial
+    /// results under `.beltrami-parts/` beside their outputs; `beltrami merge` makes the
+    /// final outputs.
     #[arg(long, value_name = "K/N", value_parser = parse_shard)]
     shard: Option<Shard>,
     #[command(flatten)]
