@@ -267,6 +267,15 @@ impl RunReport {
                         let _ = writeln!(s, "  note: {note}");
                     }
                 }
+                (JobStatus::Succeeded, None) => {
+                    // A sharded run's tiles of a tiled job: partial results, no outputs yet.
+                    let _ = writeln!(
+                        s,
+                        "job '{}': {} tile results written (partial: `beltrami merge` writes the outputs)",
+                        j.name,
+                        j.outputs.len()
+                    );
+                }
                 (JobStatus::Skipped, _) => {
                     let _ = writeln!(s, "job '{}': skipped: finished in an earlier run", j.name);
                 }

@@ -912,13 +912,15 @@ fn assemble_tiled(
             what,
             source,
         };
-        let data = std::fs::read(part).map_err(|e| io("cannot read the tile's part file", e))?;
-        let mut hash = Fnv1a::default();
-        hash.write(&data);
-        if data.len() as u64 != t.bytes || format!("{:016x}", hash.0) != t.hash {
+        // Hashed as `hash_file` hashes it (the hash is of its 1 MiB reads).
+        let mut data = Vec::new();
+        let (bytes, hash) = std::fs::File::open(part)
+            .and_then(|mut f| copy_hashed(&mut f, &mut data))
+            .map_err(|e| io("cannot read the tile's part file", e))?;
+        if bytes != t.bytes || hash != t.hash {
             return Err(io(
-                "changed since it was checked",
-                std::io::Error::other("size or hash differs from its partial report"),
+                "changed while the merge read it",
+                std::io::Error::other("its size or hash is not the one its partial report records"),
             ));
         }
         let result =

@@ -173,6 +173,7 @@ fn sharded_tiles_then_merge_give_the_bytes_of_one_run() {
                 .parse()
                 .unwrap_or_else(|_| panic!("{line}"));
             assert!(line.contains(&format!("of {count} work units")), "{line}");
+            assert!(!msg.contains("FAILED"), "{msg}");
             ran += mine;
         }
         assert_eq!(ran, count, "n = {n}");
