@@ -228,8 +228,8 @@ compare
 # Lose unit 1's work (the second tile's partial report; task 2 holds it), see merge refuse
 # naming the tile, rerun task 2 alone, merge again.
 [ "$RERUN" = 1 ] || { say "RERUN=0: not rerunning a task"; exit 0; }
-lost=$(find "$work/sharded/out" -name '*.tile_*.unit.json' | sort | while read -r f; do
-    grep -q '"index": 1,' "$f" && echo "$f"; done | head -1)
+# (grep -l, not a loop ending in a failed grep: under pipefail that stopped the script.)
+lost=$(grep -l '"index": 1,' "$work"/sharded/out/bunny/.beltrami-parts/*.tile_*.unit.json | head -1 || true)
 [ -n "$lost" ] || die "no partial report of tile 1"
 rm "$lost"
 if "$bin" merge "$work/sharded/bunny.yaml" 2>"$work/logs/refused.txt"; then
