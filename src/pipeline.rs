@@ -296,28 +296,15 @@ fn stepped(old: [f64; 3], new: [f64; 3], step: f64) -> [f64; 3] {
     ]
 }
 
-/// Everything fixed for a job before the iterations: trees, σ, scales, lists.
+/// Everything fixed for a job before the iterations: [`Globals`] (σ, scales, the
+/// registered points, …), the neighbour lists and the scans' triangulations.
 struct Setup {
-    sigma: f64,
-    input_inter_scan: Option<InterScan>,
-    noiseless: bool,
-    disagreement: f64,
-    registration: Option<RegistrationReport>,
-    sigma_per_scan: Vec<Option<f64>>,
-    sigma_calibration: Option<f64>,
-    sigma_slab: Option<noise::SlabSigma>,
-    sigma_method: Vec<SigmaMethod>,
-    line_of_sight: Vec<bool>,
-    scales: Scales,
-    offsets: Vec<usize>,
-    target_points: Vec<(u32, u16)>,
-    all: Vec<[f64; 3]>,
+    g: Globals,
     lists: NeighborLists,
     /// [`Flow::wide`].
     wide: Option<NeighborLists>,
     /// [`Flow::meshes`].
     meshes: Vec<Option<ScanMesh>>,
-    timings: PhaseTimings,
 }
 
 /// What [`setup`] computes over the whole job before the neighbour lists: everything a
@@ -349,36 +336,21 @@ fn setup(
     params: &Params,
     observer: &dyn Observer,
 ) -> Result<Setup, PipelineError> {
-    let (g, indexes) = globals(scans, targets, params, observer)?;
-    let mut timings = g.timings.clone();
+    let (mut g, indexes) = globals(scans, targets, params, observer)?;
     let clock = Instant::now();
     let (lists, wide) = target_lists(&g, &indexes, &g.target_points);
     drop(indexes);
-    timings.neighbors_s += clock.elapsed().as_secs_f64();
+    g.timings.neighbors_s += clock.elapsed().as_secs_f64();
     go_on(observer)?;
     let clock = Instant::now();
     let meshes = scan_meshes(scans, &g.all, &g.offsets, &g.line_of_sight, params);
-    timings.meshes_s = clock.elapsed().as_secs_f64();
+    g.timings.meshes_s = clock.elapsed().as_secs_f64();
     go_on(observer)?;
     Ok(Setup {
-        sigma: g.sigma,
-        input_inter_scan: g.input_inter_scan,
-        noiseless: g.noiseless,
-        disagreement: g.disagreement,
-        registration: g.registration,
-        sigma_per_scan: g.sigma_per_scan,
-        sigma_calibration: g.sigma_calibration,
-        sigma_slab: g.sigma_slab,
-        sigma_method: g.sigma_method,
-        line_of_sight: g.line_of_sight,
-        scales: g.scales,
-        offsets: g.offsets,
-        target_points: g.target_points,
-        all: g.all,
+        g,
         lists,
         wide,
         meshes,
-        timings,
     })
 }
 
@@ -680,24 +652,28 @@ pub fn denoise(
     observer: &dyn Observer,
 ) -> Result<Outcome, PipelineError> {
     let Setup {
-        sigma,
-        input_inter_scan,
-        noiseless,
-        disagreement,
-        registration,
-        sigma_per_scan,
-        sigma_calibration,
-        sigma_slab,
-        sigma_method,
-        line_of_sight,
-        scales,
-        offsets,
-        target_points,
-        all,
+        g:
+            Globals {
+                sigma,
+                input_inter_scan,
+                noiseless,
+                disagreement,
+                registration,
+                sigma_per_scan,
+                sigma_calibration,
+                sigma_slab,
+                sigma_method,
+                line_of_sight,
+                scales,
+                offsets,
+                target_points,
+                all,
+                thin_parts: _,
+                mut timings,
+            },
         lists,
         wide,
         meshes,
-        mut timings,
     } = setup(scans, targets, params, observer)?;
 
     observer.phase("iterating");
@@ -2839,27 +2815,27 @@ impl KernelBench {
         let mut flow = Flow::new(
             scans,
             params,
-            &st.scales,
-            st.sigma,
-            &st.sigma_per_scan,
-            &st.line_of_sight,
-            st.disagreement,
+            &st.g.scales,
+            st.g.sigma,
+            &st.g.sigma_per_scan,
+            &st.g.line_of_sight,
+            st.g.disagreement,
         );
         flow.meshes = st.meshes;
-        let normals = st
-            .target_points
-            .iter()
-            .map(|&(g, c)| {
-                let d = flow.sensors[c as usize] - Vector3::from(st.all[g as usize]);
-                d.try_normalize(0.0).unwrap_or_else(Vector3::z)
-            })
-            .collect();
+        let normals =
+            st.g.target_points
+                .iter()
+                .map(|&(g, c)| {
+                    let d = flow.sensors[c as usize] - Vector3::from(st.g.all[g as usize]);
+                    d.try_normalize(0.0).unwrap_or_else(Vector3::z)
+                })
+                .collect();
         let scratch = Scratch::new(scans.len(), &flow.block);
         Ok(KernelBench {
             flow,
             lists: st.lists,
-            positions: st.all,
-            target_points: st.target_points,
+            positions: st.g.all,
+            target_points: st.g.target_points,
             normals,
             scratch,
         })
