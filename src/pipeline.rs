@@ -22,6 +22,10 @@ pub use crate::flow::outcome::{
     ScanInput, SigmaMethod, Silent, StatSums, Status, IDENTITY_ROTATION,
 };
 use crate::flow::registration::{self, RegistrationOptions, RegistrationReport, ScanGeometry};
+use crate::flow::sigma::{
+    estimate_sigma, extent, ray_residuals, NOISELESS_EXTENT, SIGMA_SAMPLES_PER_SCAN,
+};
+use crate::flow::unstructured::{is_unstructured, sensor_placed_apart, separates_thin_parts};
 use crate::flow::{face_normals, fusion, scale, sheet, slab};
 use crate::frame::LocalFrame;
 use crate::grid::delaunay::LinearInterpolator;
@@ -37,7 +41,7 @@ use crate::normals::{
 use crate::params::{
     AdaptiveRadius, ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode,
     Interpolation, MoveDirection, NoiseSigma, NormalMethod, OwnHeight, Params, RegistrationMode,
-    ThinParts, Triangulation, UpdateMode,
+    Triangulation, UpdateMode,
 };
 use crate::quadric;
 use crate::synthetic::Rng;
@@ -915,65 +919,10 @@ fn measure_disagreement(scans: &[ScanInput<'_>]) -> (f64, InterScan) {
     (d, r)
 }
 
-/// σ auto at or below this fraction of the job's extent counts as no noise.
-const NOISELESS_EXTENT: f64 = 1e-6;
-
-/// The diagonal of the axis-aligned bounding box of all scans' points.
-fn extent(scans: &[ScanInput<'_>]) -> f64 {
-    let (lo, hi) = bounding_box(scans.iter().flat_map(|s| s.points));
-    Vector3::from([0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0))).norm()
-}
-
-/// Smallest and largest coordinate per axis (infinite for no points).
-fn bounding_box<'a>(points: impl IntoIterator<Item = &'a [f64; 3]>) -> ([f64; 3], [f64; 3]) {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for p in points {
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    (lo, hi)
-}
-
-/// Points sampled per scan for the σ estimate.
-const SIGMA_SAMPLES_PER_SCAN: usize = 20_000;
-
-/// Whether `sensor` is placed like a range sensor that took `points`: at least
-/// [`SENSOR_DISTANCE`] diagonals of their axis-aligned bounding box away from its centre.
-/// Object-frame scans whose pose translation is not the sensor fail it (the ten Stanford
-/// bunny scans: 0.36–0.54 diagonals), and so do scans taken from inside (a room); a sphere
-/// scanned from 3 radii passes (0.85), a sensor at 1 m from a 30 cm object easily.
-fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
-    let (lo, hi) = bounding_box(points);
-    let centre = Vector3::from([0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])));
-    let diagonal = Vector3::from([0, 1, 2].map(|a| hi[a] - lo[a])).norm();
-    (Vector3::from(sensor) - centre).norm() >= SENSOR_DISTANCE * diagonal
-}
-
 /// Most entries per point and scan of the thin-parts list ([`Flow::wide`]): its
 /// `4 k_c` nearest within 2R thinned to every s-th by distance, so a dense cloud's list
 /// keeps its extent (what its plane needs) at 4 k_min entries.
 const WIDE_AT_MOST: usize = 64;
-
-/// Whether the flow leaves out the far side of thin parts (`neighbors.thin_parts`).
-fn separates_thin_parts(scans: &[ScanInput<'_>], params: &Params) -> bool {
-    match params.neighbors.thin_parts {
-        ThinParts::Separate => true,
-        ThinParts::Off => false,
-        ThinParts::Auto => is_unstructured(scans),
-    }
-}
-
-/// Whether the job is one unstructured cloud: a single scan whose sensor position (its
-/// pose's translation; the origin without a pose) is not placed like a range sensor's
-/// ([`sensor_placed_apart`]). Such a cloud gets the 3D noise estimator and moves along the
-/// normal (`DenoiseReport::unstructured`). Registered sets keep their poses as sensors: the
-/// Stanford scans fail the placement test but are range images along their frame's z axis.
-fn is_unstructured(scans: &[ScanInput<'_>]) -> bool {
-    matches!(scans, [s] if !sensor_placed_apart(s.sensor, s.points))
-}
 
 /// `normals.crease_snap`: the fewest neighbours that make a second face at a crease.
 const CREASE_FACE_MIN: usize = 8;
@@ -985,125 +934,6 @@ const CREASE_FACE_AGREEING: f64 = 0.75;
 /// `normals.crease_snap`: a face whose plane fits its points to within this many σ (RMS)
 /// is planar enough to snap to; curved or mixed ones are left to the flow.
 const CREASE_FACE_RMS: f64 = 2.0;
-
-/// Smallest sensor distance, in bounding-box diagonals, for `direction: auto`.
-const SENSOR_DISTANCE: f64 = 0.75;
-
-/// Depth residuals of a strided sample of the scan in its ray space (see `noise`).
-fn ray_residuals(s: &ScanInput<'_>) -> Vec<noise::RayResidual> {
-    let sample: Vec<usize> =
-        noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
-    match noise::RayView::new(s.points, s.sensor) {
-        Ok(view) => sample
-            .par_iter()
-            .map_init(noise::ResidualScratch::default, |scratch, &i| {
-                view.residual(i, noise::RAY_NEIGHBORS, scratch)
-            })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .flatten()
-            .collect(),
-        Err(_) => Vec::new(),
-    }
-}
-
-/// What `noise_sigma: auto` measured.
-struct SigmaEstimate {
-    /// σ pooled over the scans.
-    sigma: f64,
-    /// Per scan, `None` where it gave no residuals.
-    per_scan: Vec<Option<f64>>,
-    /// Per scan, whether it passed the single-view test.
-    single_view: Vec<bool>,
-    /// An unstructured cloud's calibration factor ([`noise::cloud_calibration`]).
-    calibration: Option<f64>,
-    /// An unstructured cloud's two-sheet moments ([`noise::cloud_slab_sigma`]).
-    slab: Option<noise::SlabSigma>,
-}
-
-/// σ pooled and per scan, per scan whether it passed the single-view test, and an
-/// unstructured cloud's calibration.
-fn estimate_sigma(
-    scans: &[ScanInput<'_>],
-    indexes: &[ScanIndex],
-    k_min: usize,
-) -> Result<SigmaEstimate, PipelineError> {
-    let k = noise::residual_neighbors(k_min);
-    let mut pooled = Vec::new();
-    let mut per_scan = Vec::with_capacity(scans.len());
-    let mut single = Vec::with_capacity(scans.len());
-    let unstructured = is_unstructured(scans);
-    let mut calibration = None;
-    let mut slab = None;
-    for (s, index) in scans.iter().zip(indexes) {
-        let sample: Vec<usize> =
-            noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
-        // An unstructured cloud has no ray space: its "sensor" (the origin of an identity
-        // pose) may sit inside the object, where every direction meets one surface and the
-        // single-view test passes on rays that graze thin parts.
-        let residuals = if unstructured {
-            Vec::new()
-        } else {
-            ray_residuals(s)
-        };
-        let single_view = !unstructured && noise::single_view(&residuals);
-        single.push(single_view);
-        let mut kept = if unstructured {
-            match noise::cloud_sample_residuals(index, s.points, &sample) {
-                Some((mut residuals, common)) => {
-                    let estimate = noise::sigma_of(&mut residuals.clone()).unwrap_or(0.0);
-                    calibration = noise::cloud_calibration(index, s.points, estimate, common);
-                    let sheet_plane = estimate / calibration.unwrap_or(1.0);
-                    slab = noise::cloud_slab_sigma(index, s.points, &sample, sheet_plane);
-                    // Slabs too thin to split: the sheet plane measured the slab, the
-                    // pooled moments the noise. Rescaled, the residuals keep pooling.
-                    let factor = match slab {
-                        Some(m) if m.applies() && estimate > 0.0 => m.sigma / estimate,
-                        _ => 1.0 / calibration.unwrap_or(1.0),
-                    };
-                    for r in &mut residuals {
-                        *r *= factor;
-                    }
-                    residuals
-                }
-                None => normal_residuals(s, index, &sample, k),
-            }
-        } else if !single_view {
-            // No usable ray space (a merged cloud, a wrong sensor position): residuals
-            // along the PCA normal, leverage-corrected.
-            normal_residuals(s, index, &sample, k)
-        } else {
-            noise::kept_residuals(&residuals)
-        };
-        pooled.extend_from_slice(&kept);
-        per_scan.push(noise::sigma_of(&mut kept));
-    }
-    let sigma = noise::sigma_of(&mut pooled)
-        .filter(|s| *s >= 0.0 && s.is_finite())
-        .ok_or(PipelineError::SigmaEstimate)?;
-    Ok(SigmaEstimate {
-        sigma,
-        per_scan,
-        single_view: single,
-        calibration,
-        slab,
-    })
-}
-
-/// [`noise::normal_residual`]s of the `sample` points with `k` neighbours,
-/// leverage-corrected ([`noise::normal_scale`]).
-fn normal_residuals(s: &ScanInput<'_>, index: &ScanIndex, sample: &[usize], k: usize) -> Vec<f64> {
-    let scale = noise::normal_scale(k);
-    sample
-        .par_iter()
-        .map_init(noise::ResidualScratch::default, |scratch, &i| {
-            noise::normal_residual(index, s.points, i, k, scratch).map(|r| r * scale)
-        })
-        .collect::<Vec<_>>()
-        .into_iter()
-        .flatten()
-        .collect()
-}
 
 fn compute_scales(
     scans: &[ScanInput<'_>],
@@ -3200,110 +3030,6 @@ mod triangulation_tests {
                 .collect::<Vec<_>>()
         };
         assert_eq!(bits(&scan_run), bits(&run(Triangulation::Scan, 1)));
-    }
-}
-
-#[cfg(test)]
-mod direction_tests {
-    use super::*;
-    use crate::params::NoiseSigma;
-
-    /// One cloud with no sensor (a noisy sphere around the origin, the origin of its
-    /// identity pose inside it) is unstructured: σ from 3D neighbourhoods, normal moves.
-    /// Two scans, or one with a sensor placed apart, are not.
-    #[test]
-    fn a_single_cloud_without_a_sensor_is_unstructured() {
-        let cloud = crate::lab::cloud::noisy_cloud("sphere", 6000, 0.01, 3).unwrap();
-        let mut params = Params::default();
-        params.flow.iterations = 0;
-        let scan = |sensor: [f64; 3]| ScanInput {
-            name: "cloud",
-            points: &cloud.points,
-            sensor,
-            rotation: IDENTITY_ROTATION,
-            weight: None,
-            sigma: None,
-        };
-        let out = denoise(&[scan([0.0; 3])], &[0], &params, &Silent).unwrap();
-        let r = &out.report;
-        assert!(r.unstructured);
-        assert_eq!(r.sigma_method, vec![SigmaMethod::Normals]);
-        assert_eq!(r.line_of_sight, vec![false]);
-        let ratio = r.sigma / cloud.sigma_abs;
-        assert!((0.85..=1.15).contains(&ratio), "σ auto / truth {ratio}");
-
-        // Two such clouds are a registered set: the poses stay the sensors.
-        let two = [scan([0.0; 3]), scan([0.0; 3])];
-        let r = denoise(&two, &[0], &params, &Silent).unwrap().report;
-        assert!(!r.unstructured);
-        // A sensor 10 radii away is placed apart: not unstructured (it fails the
-        // single-view test, a closed surface seen front and back, and falls back to normals).
-        let r = denoise(&[scan([10.0, 0.0, 0.0])], &[0], &params, &Silent)
-            .unwrap()
-            .report;
-        assert!(!r.unstructured);
-        assert_eq!(r.sigma_method, vec![SigmaMethod::Normals]);
-    }
-
-    #[test]
-    fn line_of_sight_moves_along_the_ray_and_normal_along_the_normal() {
-        let mut pts = Vec::new();
-        for i in 0..30 {
-            for j in 0..30 {
-                pts.push([i as f64 * 0.01 - 0.15, j as f64 * 0.01 - 0.15, 0.0]);
-            }
-        }
-        let k = 15 * 30 + 15;
-        let far = Vector3::new(0.8, 0.3, 1.0);
-        // Within 0.75 bounding-box diagonals (0.31) of the scan: not taken for a sensor.
-        let near = Vector3::new(0.1, 0.05, 0.1);
-        // (direction, pose translation, whether the point must move along its line of sight)
-        let cases = [
-            (MoveDirection::Normal, far, false),
-            (MoveDirection::LineOfSight, far, true),
-            (MoveDirection::Auto, far, true),
-            (MoveDirection::Auto, near, false),
-        ];
-        for (direction, sensor, along_sight) in cases {
-            let mut pts = pts.clone();
-            let p0 = Vector3::from(pts[k]);
-            // The sample is off along the ray from the sensor that really took it.
-            let sight = (p0 - far).normalize();
-            let noisy = p0 + 0.004 * sight;
-            pts[k] = [noisy.x, noisy.y, noisy.z];
-            let mut params = Params::default();
-            params.noise_sigma = NoiseSigma::Given(0.004);
-            params.flow.iterations = 5;
-            params.flow.fidelity = 0.0;
-            params.flow.direction = direction;
-            let scans = [ScanInput {
-                name: "plane",
-                points: &pts,
-                sensor: sensor.into(),
-                rotation: IDENTITY_ROTATION,
-                weight: None,
-                sigma: None,
-            }];
-            let out = denoise(&scans, &[0], &params, &Silent).unwrap();
-            assert_eq!(out.report.line_of_sight, vec![along_sight], "{direction:?}");
-            let q = Vector3::from(out.positions[0][k]);
-            assert!(
-                q.z.abs() < 0.5 * noisy.z.abs(),
-                "{direction:?}: z {} -> {}",
-                noisy.z,
-                q.z
-            );
-            let off_ray = (q - sensor).cross(&(p0 - sensor).normalize()).norm();
-            let sideways = ((q - noisy).x.powi(2) + (q - noisy).y.powi(2)).sqrt();
-            if along_sight {
-                assert!(off_ray < 1e-9, "{direction:?}: off the ray by {off_ray}");
-            } else {
-                assert!(
-                    sideways < 1e-4,
-                    "{direction:?}: moved sideways by {sideways}"
-                );
-            }
-        }
     }
 }
 

@@ -9,4 +9,6 @@ pub mod outcome;
 pub mod registration;
 pub mod scale;
 pub mod sheet;
+pub(crate) mod sigma;
 pub mod slab;
+pub(crate) mod unstructured;
