@@ -8,6 +8,7 @@ pub mod fusion;
 pub mod outcome;
 pub mod registration;
 pub mod scale;
+pub(crate) mod setup;
 pub mod sheet;
 pub(crate) mod sigma;
 pub mod slab;
