@@ -1,15 +1,26 @@
-//! The method's parts that the driver (`pipeline`) composes: how the scans' heights are
-//! fused at a point, and how the scans are refined against each other before the flow;
-//! and what the driver takes and gives back ([`outcome`]).
+//! The method. [`driver`] runs a job (or a tiled job's planning pass and its tiles) and
+//! [`outcome`] holds what it takes and gives back. Once per job `setup` estimates σ
+//! (`sigma`), tells one unstructured cloud from scans (`unstructured`), registers the scans
+//! against each other ([`registration`]) and builds the scales and the neighbour lists;
+//! then `iterate` runs the passes, and `update` is one point's update as its named steps
+//! (frame, radius, resample, metric, step, move, crease snap). The parts these compose: the
+//! fusion of the scans' heights ([`fusion`]), thin parts (`thin_parts`, [`sheet`],
+//! [`slab`]), creases ([`crease`], [`face_normals`]) and the adaptive radius ([`scale`]).
+//! [`kernel_bench`] times one point's update alone.
 
 pub mod crease;
+pub mod driver;
 pub mod face_normals;
 pub mod fusion;
+mod iterate;
+pub mod kernel_bench;
 pub mod outcome;
 pub mod registration;
 pub mod scale;
-pub(crate) mod setup;
+mod setup;
 pub mod sheet;
-pub(crate) mod sigma;
+mod sigma;
 pub mod slab;
-pub(crate) mod unstructured;
+mod thin_parts;
+mod unstructured;
+mod update;

@@ -262,7 +262,7 @@ pub enum Status {
 }
 
 /// `Err(Cancelled)` once the observer asks to stop.
-pub(crate) fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
+pub(super) fn go_on(observer: &dyn Observer) -> Result<(), PipelineError> {
     if observer.cancelled() {
         Err(PipelineError::Cancelled)
     } else {

@@ -25,39 +25,39 @@ use crate::params::{
 
 /// Everything fixed for a job before the iterations: [`Globals`] (σ, scales, the
 /// registered points, …), the neighbour lists and the scans' triangulations.
-pub(crate) struct Setup {
-    pub(crate) g: Globals,
-    pub(crate) lists: NeighborLists,
+pub(super) struct Setup {
+    pub(super) g: Globals,
+    pub(super) lists: NeighborLists,
     /// [`Flow::wide`](crate::flow::iterate::Flow::wide).
-    pub(crate) wide: Option<NeighborLists>,
+    pub(super) wide: Option<NeighborLists>,
     /// [`Flow::meshes`](crate::flow::iterate::Flow::meshes).
-    pub(crate) meshes: Vec<Option<ScanMesh>>,
+    pub(super) meshes: Vec<Option<ScanMesh>>,
 }
 
 /// What [`setup`] computes over the whole job before the neighbour lists: everything a
 /// tile of a tiled job takes from the planning pass ([`plan`](crate::flow::driver::plan)).
-pub(crate) struct Globals {
-    pub(crate) sigma: f64,
-    pub(crate) input_inter_scan: Option<InterScan>,
-    pub(crate) noiseless: bool,
-    pub(crate) disagreement: f64,
-    pub(crate) registration: Option<RegistrationReport>,
-    pub(crate) sigma_per_scan: Vec<Option<f64>>,
-    pub(crate) sigma_calibration: Option<f64>,
-    pub(crate) sigma_slab: Option<noise::SlabSigma>,
-    pub(crate) sigma_method: Vec<SigmaMethod>,
-    pub(crate) line_of_sight: Vec<bool>,
-    pub(crate) scales: Scales,
-    pub(crate) offsets: Vec<usize>,
-    pub(crate) target_points: Vec<(u32, u16)>,
-    pub(crate) all: Vec<[f64; 3]>,
+pub(super) struct Globals {
+    pub(super) sigma: f64,
+    pub(super) input_inter_scan: Option<InterScan>,
+    pub(super) noiseless: bool,
+    pub(super) disagreement: f64,
+    pub(super) registration: Option<RegistrationReport>,
+    pub(super) sigma_per_scan: Vec<Option<f64>>,
+    pub(super) sigma_calibration: Option<f64>,
+    pub(super) sigma_slab: Option<noise::SlabSigma>,
+    pub(super) sigma_method: Vec<SigmaMethod>,
+    pub(super) line_of_sight: Vec<bool>,
+    pub(super) scales: Scales,
+    pub(super) offsets: Vec<usize>,
+    pub(super) target_points: Vec<(u32, u16)>,
+    pub(super) all: Vec<[f64; 3]>,
     /// Whether the thin-parts list is built ([`separates_thin_parts`] on the registered
     /// scans).
-    pub(crate) thin_parts: bool,
-    pub(crate) timings: PhaseTimings,
+    pub(super) thin_parts: bool,
+    pub(super) timings: PhaseTimings,
 }
 
-pub(crate) fn setup(
+pub(super) fn setup(
     scans: &[ScanInput<'_>],
     targets: &[usize],
     params: &Params,
@@ -84,7 +84,7 @@ pub(crate) fn setup(
 /// The neighbour lists (and the thin-parts list where it is built) of the target points
 /// `rows` (global point index, scan), from the whole job's k-d trees: a point's lists are
 /// the same whichever other points are listed with it.
-pub(crate) fn target_lists(
+pub(super) fn target_lists(
     g: &Globals,
     indexes: &[ScanIndex],
     rows: &[(u32, u16)],
@@ -114,7 +114,7 @@ pub(crate) fn target_lists(
 }
 
 /// [`Globals`] and the job's k-d trees (on the registered points).
-pub(crate) fn globals(
+pub(super) fn globals(
     scans: &[ScanInput<'_>],
     targets: &[usize],
     params: &Params,
@@ -324,7 +324,7 @@ pub(crate) fn globals(
 /// lines of sight, else parallel along its frame's z axis, so that a scan without a
 /// usable sensor position is triangulated the same wherever its frame's origin lies), one scan at a time (the build's transient memory is
 /// then the largest scan's, `resources::MESH_BUILD_BYTES_PER_POINT`); empty for `point`.
-pub(crate) fn scan_meshes(
+pub(super) fn scan_meshes(
     scans: &[ScanInput<'_>],
     all: &[[f64; 3]],
     offsets: &[usize],
@@ -418,7 +418,7 @@ fn compute_scales(
 }
 
 /// Target points per parallel work unit.
-pub(crate) const CHUNK: usize = 2048;
+pub(super) const CHUNK: usize = 2048;
 
 /// The neighbour lists of `target_points` (global point index, scan): per point and scan
 /// its `k_per_scan[c]` nearest within `radius`, thinned to at most `at_most` (every s-th

@@ -12,19 +12,19 @@ use crate::neighborhood::ScanIndex;
 use crate::noise;
 
 /// σ auto at or below this fraction of the job's extent counts as no noise.
-pub(crate) const NOISELESS_EXTENT: f64 = 1e-6;
+pub(super) const NOISELESS_EXTENT: f64 = 1e-6;
 
 /// The diagonal of the axis-aligned bounding box of all scans' points.
-pub(crate) fn extent(scans: &[ScanInput<'_>]) -> f64 {
+pub(super) fn extent(scans: &[ScanInput<'_>]) -> f64 {
     let (lo, hi) = bounding_box(scans.iter().flat_map(|s| s.points));
     Vector3::from([0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0))).norm()
 }
 
 /// Points sampled per scan for the σ estimate.
-pub(crate) const SIGMA_SAMPLES_PER_SCAN: usize = 20_000;
+pub(super) const SIGMA_SAMPLES_PER_SCAN: usize = 20_000;
 
 /// Depth residuals of a strided sample of the scan in its ray space (see `noise`).
-pub(crate) fn ray_residuals(s: &ScanInput<'_>) -> Vec<noise::RayResidual> {
+pub(super) fn ray_residuals(s: &ScanInput<'_>) -> Vec<noise::RayResidual> {
     let sample: Vec<usize> =
         noise::sample_indices(s.points.len(), SIGMA_SAMPLES_PER_SCAN).collect();
     match noise::RayView::new(s.points, s.sensor) {
@@ -42,22 +42,22 @@ pub(crate) fn ray_residuals(s: &ScanInput<'_>) -> Vec<noise::RayResidual> {
 }
 
 /// What `noise_sigma: auto` measured.
-pub(crate) struct SigmaEstimate {
+pub(super) struct SigmaEstimate {
     /// σ pooled over the scans.
-    pub(crate) sigma: f64,
+    pub(super) sigma: f64,
     /// Per scan, `None` where it gave no residuals.
-    pub(crate) per_scan: Vec<Option<f64>>,
+    pub(super) per_scan: Vec<Option<f64>>,
     /// Per scan, whether it passed the single-view test.
-    pub(crate) single_view: Vec<bool>,
+    pub(super) single_view: Vec<bool>,
     /// An unstructured cloud's calibration factor ([`noise::cloud_calibration`]).
-    pub(crate) calibration: Option<f64>,
+    pub(super) calibration: Option<f64>,
     /// An unstructured cloud's two-sheet moments ([`noise::cloud_slab_sigma`]).
-    pub(crate) slab: Option<noise::SlabSigma>,
+    pub(super) slab: Option<noise::SlabSigma>,
 }
 
 /// σ pooled and per scan, per scan whether it passed the single-view test, and an
 /// unstructured cloud's calibration.
-pub(crate) fn estimate_sigma(
+pub(super) fn estimate_sigma(
     scans: &[ScanInput<'_>],
     indexes: &[ScanIndex],
     k_min: usize,

@@ -8,7 +8,7 @@ use crate::flow::outcome::ScanInput;
 use crate::params::{Params, ThinParts};
 
 /// Smallest and largest coordinate per axis (infinite for no points).
-pub(crate) fn bounding_box<'a>(
+pub(super) fn bounding_box<'a>(
     points: impl IntoIterator<Item = &'a [f64; 3]>,
 ) -> ([f64; 3], [f64; 3]) {
     let mut lo = [f64::INFINITY; 3];
@@ -30,7 +30,7 @@ const SENSOR_DISTANCE: f64 = 0.75;
 /// Object-frame scans whose pose translation is not the sensor fail it (the ten Stanford
 /// bunny scans: 0.36–0.54 diagonals), and so do scans taken from inside (a room); a sphere
 /// scanned from 3 radii passes (0.85), a sensor at 1 m from a 30 cm object easily.
-pub(crate) fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
+pub(super) fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool {
     let (lo, hi) = bounding_box(points);
     let centre = Vector3::from([0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])));
     let diagonal = Vector3::from([0, 1, 2].map(|a| hi[a] - lo[a])).norm();
@@ -38,7 +38,7 @@ pub(crate) fn sensor_placed_apart(sensor: [f64; 3], points: &[[f64; 3]]) -> bool
 }
 
 /// Whether the flow leaves out the far side of thin parts (`neighbors.thin_parts`).
-pub(crate) fn separates_thin_parts(scans: &[ScanInput<'_>], params: &Params) -> bool {
+pub(super) fn separates_thin_parts(scans: &[ScanInput<'_>], params: &Params) -> bool {
     match params.neighbors.thin_parts {
         ThinParts::Separate => true,
         ThinParts::Off => false,
@@ -51,16 +51,16 @@ pub(crate) fn separates_thin_parts(scans: &[ScanInput<'_>], params: &Params) -> 
 /// ([`sensor_placed_apart`]). Such a cloud gets the 3D noise estimator and moves along the
 /// normal (`DenoiseReport::unstructured`). Registered sets keep their poses as sensors: the
 /// Stanford scans fail the placement test but are range images along their frame's z axis.
-pub(crate) fn is_unstructured(scans: &[ScanInput<'_>]) -> bool {
+pub(super) fn is_unstructured(scans: &[ScanInput<'_>]) -> bool {
     matches!(scans, [s] if !sensor_placed_apart(s.sensor, s.points))
 }
 
 #[cfg(test)]
 mod direction_tests {
     use super::*;
+    use crate::flow::driver::denoise;
     use crate::flow::outcome::{SigmaMethod, Silent, IDENTITY_ROTATION};
     use crate::params::{MoveDirection, NoiseSigma};
-    use crate::pipeline::denoise;
 
     /// One cloud with no sensor (a noisy sphere around the origin, the origin of its
     /// identity pose inside it) is unstructured: σ from 3D neighbourhoods, normal moves.
