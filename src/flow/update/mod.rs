@@ -120,11 +120,13 @@ impl Scratch {
 }
 
 impl Flow {
-    /// One point's update (design steps 1–9). Pure: reads `cur`, returns the new state.
+    /// One point's update (design steps 0–10). Pure: reads `cur`, returns the new state.
     /// The steps: [`Self::frame`] (which neighbours count, and the normal),
+    /// [`Self::smaller_radius`] (a radius below R where the relief is finer),
     /// [`Self::resample`] (every channel's samples onto the grid, and its centre height),
-    /// the step of Eq. 11 ([`Self::own_step`] or [`Self::consensus_step`]) and the move
-    /// ([`Self::moved`]).
+    /// [`Self::metric`], the step of Eq. 11 ([`Self::own_step`] or
+    /// [`Self::consensus_step`]), the move ([`Self::moved`]) and, at a crease,
+    /// [`Self::crease_snap`].
     #[allow(clippy::too_many_arguments)]
     pub(super) fn update_point(
         &self,
@@ -191,19 +193,7 @@ impl Flow {
         let taking: u16 = s.takes_part.iter().filter(|&&b| b).count() as u16;
 
         // 6–9. Shared metric over the taking-part channels, Laplace–Beltrami, Eq. 11.
-        let block = &self.block;
-        let len = block.len();
-        let channels = self.sensors.len();
-        let views = (0..channels).filter(|&c| s.takes_part[c]).map(|c| Channel {
-            values: &s.values[c * len..(c + 1) * len],
-            present: &s.present[c * len..(c + 1) * len],
-        });
-        let metric = Metric::at_centre_stencil(
-            views,
-            block,
-            self.params.flow.beta / self.spacing,
-            &mut s.metric,
-        );
+        let metric = self.metric(s);
         let step = match self.params.flow.update {
             UpdateMode::Own => self.own_step(&metric, own, s),
             UpdateMode::Consensus => self.consensus_step(&metric, own, &p, &est.normal, s),
@@ -245,6 +235,24 @@ impl Flow {
             scan_triangulated: 0,
             point_triangulated: 0,
         }
+    }
+
+    /// Steps 6–7: the metric shared by the channels taking part, from their resampled
+    /// grids ([`Metric::at_centre_stencil`], with `β_eff = β / s`).
+    fn metric(&self, s: &mut Scratch) -> Metric {
+        let block = &self.block;
+        let len = block.len();
+        let channels = self.sensors.len();
+        let views = (0..channels).filter(|&c| s.takes_part[c]).map(|c| Channel {
+            values: &s.values[c * len..(c + 1) * len],
+            present: &s.present[c * len..(c + 1) * len],
+        });
+        Metric::at_centre_stencil(
+            views,
+            block,
+            self.params.flow.beta / self.spacing,
+            &mut s.metric,
+        )
     }
 
     /// The point moved by `delta` along `normal`, or along its line of sight (by
