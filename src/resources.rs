@@ -158,7 +158,7 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
         0
     };
     // `neighbors.thin_parts`: a second list of up to 4 k_c (at most 64) per scan within 2R
-    // (`pipeline::WIDE_AT_MOST`), for a single
+    // (`flow::setup::WIDE_AT_MOST`), for a single
     // cloud under `auto` (counted whether or not it turns out unstructured: an upper bound).
     let wide = match params.neighbors.thin_parts {
         ThinParts::Separate => true,

@@ -2,7 +2,7 @@
 //! [`Flow::frame`] (which neighbours count, and the normal; `frame`),
 //! [`Flow::smaller_radius`] (`neighbors.adaptive_radius`; `radius`), [`Flow::resample`]
 //! (every channel's samples onto the grid, and its centre height; `resample`), the metric
-//! shared by the channels ([`Metric`]), the step of Eq. 11 ([`Flow::own_step`] or
+//! shared by the channels ([`Flow::metric`]), the step of Eq. 11 ([`Flow::own_step`] or
 //! [`Flow::consensus_step`]; `step`), the move ([`Flow::moved`]) and, at a crease, the snap
 //! onto its faces ([`Flow::crease_snap`]; `crease_snap`).
 
