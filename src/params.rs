@@ -232,6 +232,38 @@ pub struct FlowParams {
     pub last_step: LastStep,
     /// Direction of each point's move. Default `auto`.
     pub direction: MoveDirection,
+    /// Relief given back after the last iteration ([`crate::flow::twicing`]). Default `auto`.
+    pub twicing: Twicing,
+}
+
+/// Whether the relief the flow smoothed away is given back after the last iteration
+/// (`flow.twicing`, `docs/algorithm.md` "Twicing").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Twicing {
+    /// The stages of [`crate::flow::twicing::STAGES`].
+    On,
+    /// The flow's result as it is.
+    Off,
+    /// `on` where every scan is denoised and the scans agree within twice their noise (the
+    /// measured disagreement ≤ 2 σ). `off` where they disagree more, whose residuals hold
+    /// each scan's own error (the real bunny: 3 σ; a first version took its mean distance
+    /// to the mesh from 0.359 to 0.436 of the noisy input's); where only some scans are
+    /// denoised, whose residuals hold the pull towards the others that twicing would undo;
+    /// and for a single unstructured cloud (not measured).
+    Auto,
+}
+
+impl Twicing {
+    /// Whether a job twices, given whether its input is a single unstructured cloud,
+    /// whether every scan is a target, and its disagreement ÷ σ.
+    pub fn resolve(self, unstructured: bool, every_scan: bool, disagreement_sigmas: f64) -> bool {
+        match self {
+            Twicing::On => true,
+            Twicing::Off => false,
+            Twicing::Auto => !unstructured && every_scan && disagreement_sigmas <= 2.0,
+        }
+    }
 }
 
 /// The share of its update each point makes in the last of two or more iterations
@@ -450,6 +482,7 @@ impl Default for Params {
                 fidelity: 0.3,
                 tol: 0.0,
                 last_step: LastStep::Auto,
+                twicing: Twicing::Auto,
                 direction: MoveDirection::Auto,
             },
             normals: NormalParams {
@@ -653,6 +686,17 @@ impl Params {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn twicing_auto_needs_every_scan_agreeing_scans_and_no_unstructured_cloud() {
+        assert!(Twicing::Auto.resolve(false, true, 0.4));
+        assert!(Twicing::Auto.resolve(false, true, 2.0));
+        assert!(!Twicing::Auto.resolve(false, true, 2.1), "the real bunny's 3 σ");
+        assert!(!Twicing::Auto.resolve(false, false, 0.4), "a subset of the scans");
+        assert!(!Twicing::Auto.resolve(true, true, 0.0), "one unstructured cloud");
+        assert!(Twicing::On.resolve(true, false, 9.0));
+        assert!(!Twicing::Off.resolve(false, true, 0.0));
+    }
+
     use super::*;
 
     #[test]

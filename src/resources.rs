@@ -16,7 +16,7 @@
 
 use serde::Serialize;
 
-use crate::params::{Interpolation, Params, ThinParts, Triangulation};
+use crate::params::{Interpolation, Params, ThinParts, Triangulation, Twicing};
 
 /// Bytes per point of every scan: the file's positions (f64) and the posed copy the
 /// pipeline reads (f64).
@@ -42,6 +42,10 @@ pub const MESH_BYTES_PER_POINT: u64 = 24 + 4 + 24 + 4;
 /// Bytes per point of the largest scan while its triangulation is built (spade's
 /// half-edge structure and the image coordinates), on top of the meshes already made.
 pub const MESH_BUILD_BYTES_PER_POINT: u64 = 256;
+/// Bytes per target point of `flow.twicing` (`flow::twicing`) besides its stored
+/// neighbours: the tree over the results (40) and their copy (24), the flow's start
+/// positions (24), and the per-stage residuals, local means and moves (56).
+pub const TWICING_BYTES_PER_TARGET: u64 = 40 + 24 + 24 + 56;
 /// Bytes per neighbour-list entry (a `u32` point index).
 pub const BYTES_PER_ENTRY: u64 = 4;
 /// Bytes per target point of neighbour-list bookkeeping besides the counts (a `u64` start).
@@ -91,6 +95,9 @@ pub struct MemoryEstimate {
     pub outcome: u64,
     /// The largest output cloud while it is built.
     pub output: u64,
+    /// `flow.twicing` after the flow (counted unless it is `off`: an upper bound, since
+    /// `auto` decides on the measured disagreement).
+    pub twicing: u64,
     /// The scans' own triangulations (`grid.triangulation` other than `point` with
     /// `linear` interpolation; counted for a single cloud too: an upper bound), and the
     /// largest scan's while it is built.
@@ -195,6 +202,12 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
         0
     };
     let flow = targets.saturating_mul(FLOW_BYTES_PER_TARGET);
+    let twicing = if params.flow.twicing == Twicing::Off || params.flow.iterations == 0 {
+        0
+    } else {
+        let stored = crate::flow::twicing::stored(targets.min(usize::MAX as u64) as usize) as u64;
+        targets.saturating_mul(TWICING_BYTES_PER_TARGET.saturating_add(4 * stored))
+    };
     let outcome = targets.saturating_mul(OUTCOME_BYTES_PER_TARGET);
     let output = if merged {
         targets
@@ -208,8 +221,10 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     let peak = |lists: u64| {
         let searching = sum(&[inputs, search, LIST_COPIES.saturating_mul(lists)]);
         let iterating = sum(&[inputs, search, lists, meshes, flow, outcome]);
+        // The flow's lists and meshes are dropped before it.
+        let twicing = sum(&[inputs, search, flow, outcome, twicing]);
         let writing = sum(&[inputs, outcome, output]);
-        searching.max(iterating).max(writing)
+        searching.max(iterating).max(twicing).max(writing)
     };
     MemoryEstimate {
         total: peak(neighbor_lists),
@@ -224,6 +239,7 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
         outcome,
         output,
         meshes,
+        twicing,
     }
 }
 
@@ -380,9 +396,11 @@ pub fn human(bytes: u64) -> String {
 mod tests {
     use super::*;
 
+    /// The defaults with `k_max`, without twicing (its phase is tested on its own).
     fn params(k_max: usize) -> Params {
         let mut p = Params::default();
         p.neighbors.k_max = k_max;
+        p.flow.twicing = Twicing::Off;
         p
     }
 
@@ -437,11 +455,24 @@ mod tests {
         // The search phase (two copies of the lists) is the peak with the upper bound;
         // at the floor the iterations are.
         assert_eq!(e.total, e.inputs + e.search + 2 * e.neighbor_lists);
+        assert_eq!(e.twicing, 0);
         assert_eq!(
             e.minimum,
             e.inputs + e.search + e.neighbor_lists_min + e.meshes + e.flow + e.outcome
         );
         assert!(e.minimum < e.total);
+        // With twicing (the default): its stored neighbours (512 per point at this size),
+        // after the flow's lists and meshes are dropped, set the floor and the peak here.
+        let mut on = params(96);
+        on.flow.twicing = Twicing::Auto;
+        let t = estimate(&scans, &on, true);
+        assert_eq!(t.twicing, 1000 * (TWICING_BYTES_PER_TARGET + 4 * 512));
+        let twicing = t.inputs + t.search + t.flow + t.outcome + t.twicing;
+        assert!(twicing > e.minimum && twicing > e.total);
+        assert_eq!((t.minimum, t.total), (twicing, twicing));
+        // No iterations, no twicing.
+        on.flow.iterations = 0;
+        assert_eq!(estimate(&scans, &on, true).twicing, 0);
         // Without a merged output the largest per-scan output counts (the same scan here).
         assert_eq!(estimate(&scans, &params(96), false).output, e.output);
         // Lower k_max, fewer entries.

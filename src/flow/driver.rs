@@ -21,8 +21,8 @@ use crate::flow::outcome::{
     StatSums, Status,
 };
 use crate::flow::setup::{globals, scan_meshes, setup, target_lists, Globals, Setup};
-use crate::flow::slab;
 use crate::flow::unstructured::{is_unstructured, separates_thin_parts};
+use crate::flow::{slab, twicing};
 use crate::neighborhood::ScanIndex;
 use crate::normals::UNSTABLE_PLANARITY;
 use crate::params::{NoiseSigma, Params};
@@ -80,13 +80,37 @@ pub fn denoise(
         && sigma_slab.as_ref().is_some_and(slab::shows_faces);
     flow.wide = wide;
     flow.meshes = meshes;
-    let run = flow.run(all, &target_points, &lists, None, observer);
+    let twice = flow_params.flow.iterations > 0
+        && params.flow.twicing.resolve(
+            is_unstructured(scans),
+            every_scan(scans, targets),
+            disagreement / sigma,
+        );
+    let start = if twice { all.clone() } else { Vec::new() };
+    let mut run = flow.run(all, &target_points, &lists, None, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
     }
     let flow_weights = flow.weights.clone();
     let fusion_scale = flow.fusion_scale;
     timings.iterations_s = clock.elapsed().as_secs_f64();
+    let (neighbor_entries, neighbor_bytes) = (lists.entries(), lists.bytes());
+    drop(lists);
+    drop(std::mem::take(&mut flow.meshes));
+    let clock = Instant::now();
+    let twicing = if twice {
+        observer.phase("twicing");
+        twice_flow(
+            &flow,
+            &mut run.positions,
+            &start,
+            &target_points,
+            &run.normals,
+        )
+    } else {
+        Vec::new()
+    };
+    timings.twicing_s = clock.elapsed().as_secs_f64();
 
     let (positions, normals, unstable, last) = per_target_scan(
         scans,
@@ -121,10 +145,11 @@ pub fn denoise(
             sigma_method,
             sigma_per_scan,
             scales,
-            neighbor_entries: lists.entries(),
-            neighbor_bytes: lists.bytes(),
+            neighbor_entries,
+            neighbor_bytes,
             iterations: run.stats,
             stopped_early: run.stopped_early,
+            twicing,
             unstable_normals,
             timings,
         },
@@ -358,7 +383,7 @@ impl Plan {
             thin_parts,
             ..
         } = self;
-        let mut positions = g.all;
+        let mut positions = g.all.clone();
         let mut normals = vec![Vector3::zeros(); rows];
         let mut planarity = vec![0.0; rows];
         let mut last = vec![
@@ -413,6 +438,19 @@ impl Plan {
         if let Some(t) = seen.iter().position(|&s| !s) {
             return Err(TileError::Rows { row: t });
         }
+        let twice = flow.params.flow.iterations > 0
+            && flow.params.flow.twicing.resolve(
+                unstructured,
+                every_scan(scans, targets),
+                g.disagreement / g.sigma,
+            );
+        let clock = Instant::now();
+        let twicing = if twice {
+            twice_flow(&flow, &mut positions, &g.all, &g.target_points, &normals)
+        } else {
+            Vec::new()
+        };
+        timings.twicing_s = clock.elapsed().as_secs_f64();
         let iterations = stats
             .into_iter()
             .map(|(mut s, m)| {
@@ -452,6 +490,7 @@ impl Plan {
                 neighbor_bytes: bytes,
                 iterations,
                 stopped_early: false,
+                twicing,
                 unstable_normals,
                 timings,
             },
@@ -468,6 +507,28 @@ pub enum TileError {
         /// The row.
         row: usize,
     },
+}
+
+/// Whether every scan is among the `targets`.
+fn every_scan(scans: &[ScanInput<'_>], targets: &[usize]) -> bool {
+    (0..scans.len()).all(|c| targets.contains(&c))
+}
+
+/// `flow.twicing` on the flow's result `positions` (by global index; `start` the flow's
+/// start positions, `normals` by target row), each point moving as the flow moves it.
+fn twice_flow(
+    flow: &Flow,
+    positions: &mut [[f64; 3]],
+    start: &[[f64; 3]],
+    target_points: &[(u32, u16)],
+    normals: &[Vector3<f64>],
+) -> Vec<twicing::StageReport> {
+    let rows: Vec<u32> = target_points.iter().map(|&(g, _)| g).collect();
+    let step = |t: usize, p: &Vector3<f64>, h: f64| {
+        let q = flow.moved(p, h, &normals[t], target_points[t].1 as usize);
+        [q.x, q.y, q.z]
+    };
+    twicing::restore(positions, start, &rows, normals, &twicing::STAGES, &step)
 }
 
 /// The per-target-scan results (`Outcome`'s first four fields) from the flow's: `positions`
@@ -586,6 +647,8 @@ mod tests {
         let sensor = [0.05, -0.02, 1.0];
         let mut p = Params::default();
         p.noise_sigma = NoiseSigma::Given(0.002);
+        // The flow's own last step, without the twicing after it.
+        p.flow.twicing = crate::params::Twicing::Off;
         let run = |iterations: usize, last_step: f64| {
             let mut q = p;
             q.flow.iterations = iterations;
@@ -817,6 +880,8 @@ mod tests {
             p.neighbors.adaptive_radius = mode;
             p.neighbors.relief_kernel = kernel;
             p.registration = crate::params::RegistrationMode::Off;
+            // The radius and kernel alone (twicing would give some relief back after them).
+            p.flow.twicing = crate::params::Twicing::Off;
             let scans: Vec<ScanInput> = pts
                 .iter()
                 .zip([[0.06, 0.06, 1.0], [0.1, 0.06, 1.0]])

@@ -6,7 +6,7 @@
 //! (frame, radius, resample, metric, step, move, crease snap). The parts these compose: the
 //! fusion of the scans' heights ([`fusion`]), thin parts (`thin_parts`, [`sheet`],
 //! [`slab`]), creases ([`crease`], [`face_normals`]) and the adaptive radius ([`scale`]).
-//! [`kernel_bench`] times one point's update alone.
+//! After the passes, [`twicing`] gives back the relief they smoothed away. [`kernel_bench`] times one point's update alone.
 
 pub mod crease;
 pub mod driver;
@@ -22,5 +22,6 @@ pub mod sheet;
 mod sigma;
 pub mod slab;
 mod thin_parts;
+pub mod twicing;
 mod unstructured;
 mod update;

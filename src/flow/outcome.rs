@@ -146,6 +146,8 @@ pub struct PhaseTimings {
     pub meshes_s: f64,
     /// All iterations.
     pub iterations_s: f64,
+    /// `flow.twicing` (0 where it is off).
+    pub twicing_s: f64,
 }
 
 /// How `noise_sigma: auto` measured a scan's noise (`docs/sigma.md`).
@@ -216,6 +218,8 @@ pub struct DenoiseReport {
     pub iterations: Vec<IterationStats>,
     /// Whether `tol` stopped the flow before `iterations`.
     pub stopped_early: bool,
+    /// What each stage of `flow.twicing` did; empty where it is off.
+    pub twicing: Vec<crate::flow::twicing::StageReport>,
     /// Target points whose final normal is unstable (planarity above
     /// [`UNSTABLE_PLANARITY`](crate::normals::UNSTABLE_PLANARITY)).
     pub unstable_normals: usize,

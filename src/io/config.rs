@@ -33,7 +33,7 @@ use crate::io::conf::{self, ConfError};
 use crate::params::{
     AdaptiveRadius, ConsensusHeights, CreaseSharpen, CreaseSnap, DisagreementScale, FusionMode,
     Interpolation, LastStep, MoveDirection, NoiseSigma, NonFinitePolicy, NormalMethod, OwnHeight,
-    Params, RegistrationMode, ThinParts, Triangulation, UpdateMode,
+    Params, RegistrationMode, ThinParts, Triangulation, Twicing, UpdateMode,
 };
 use crate::scanset::Pose;
 
@@ -547,6 +547,7 @@ const FLOW_KEYS: &[&str] = &[
     "tol",
     "last_step",
     "direction",
+    "twicing",
 ];
 const NORMAL_KEYS: &[&str] = &[
     "method",
@@ -1184,6 +1185,15 @@ impl Checker {
                     "flow.last_step",
                     read_last_step,
                     |p, v| p.flow.last_step = v,
+                );
+                self.param(
+                    l,
+                    &s,
+                    &path,
+                    "twicing",
+                    "flow.twicing",
+                    read_twicing,
+                    |p, v| p.flow.twicing = v,
                 );
                 self.param(
                     l,
@@ -2475,6 +2485,18 @@ fn read_thin_parts(cx: &mut Checker, node: &Node, path: &str) -> Option<ThinPart
     )
 }
 
+fn read_twicing(cx: &mut Checker, node: &Node, path: &str) -> Option<Twicing> {
+    cx.read_enum(
+        node,
+        path,
+        &[
+            ("on", Twicing::On),
+            ("off", Twicing::Off),
+            ("auto", Twicing::Auto),
+        ],
+    )
+}
+
 fn read_adaptive_radius(cx: &mut Checker, node: &Node, path: &str) -> Option<AdaptiveRadius> {
     cx.read_enum(
         node,
@@ -2993,6 +3015,34 @@ jobs:
             c.jobs[0].params.neighbors.adaptive_radius,
             AdaptiveRadius::Auto
         );
+    }
+
+    /// `flow.twicing` takes `on`, `off` or `auto` (the default).
+    #[test]
+    fn twicing_is_on_off_or_auto() {
+        let text = "\
+version: 1
+params:
+  flow: { twicing: yes }
+jobs:
+  - name: a
+    scans: [{ path: a.ply }]
+    output: { merged: out.ply }
+";
+        let p = problems(text);
+        assert!(
+            has(&p, 3, "params.flow.twicing", "`on`, `off`, `auto`"),
+            "{p:#?}"
+        );
+        let off = text.replace("twicing: yes", "twicing: off");
+        let c = parse_config(&off, &configs_dir().join("test.yaml")).unwrap();
+        assert_eq!(c.jobs[0].params.flow.twicing, Twicing::Off);
+        let c = parse_config(
+            &text.replace("  flow: { twicing: yes }\n", ""),
+            &configs_dir().join("test.yaml"),
+        )
+        .unwrap();
+        assert_eq!(c.jobs[0].params.flow.twicing, Twicing::Auto);
     }
 
     #[test]

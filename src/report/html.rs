@@ -549,6 +549,7 @@ fn plots(s: &mut String, r: &JobReport, visual: Option<&JobVisual>) {
         ("neighbours", t.neighbors_s),
         ("scan meshes", t.meshes_s),
         ("iterations", t.iterations_s),
+        ("twicing", t.twicing_s),
         ("inter-scan", r.inter_scan_s),
         ("writing", r.write_s),
     ]

@@ -257,7 +257,7 @@ impl Flow {
 
     /// The point moved by `delta` along `normal`, or along its line of sight (by
     /// `delta / cos θ`) where its scan moves that way and the ray is not grazing.
-    fn moved(
+    pub(super) fn moved(
         &self,
         p: &Vector3<f64>,
         delta: f64,

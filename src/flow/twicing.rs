@@ -1,0 +1,392 @@
+//! Relief the flow smoothed away, given back (`flow.twicing`): Tukey's twicing, with a
+//! shrinkage gate.
+//!
+//! Ten iterations remove the noise and, where the surface has relief finer than the flow's
+//! radius (the bunny's folds, a part's fillets), some of the surface too: a noiseless
+//! 6-view bunny-mesh set comes out 0.24 σ from its mesh near folds, which is most of the
+//! error there with noise (`docs/algorithm.md`, "Twicing"). That loss stays in the
+//! residual — each point's start position less its result, along its normal — as a
+//! local mean that the noise alone does not have. Each stage smooths the residual over
+//! the `k` nearest results (a mean of the residuals within 3 robust scales of their
+//! median, so a stray point does not count) and adds back the share
+//! `g = max(0, 1 − τ / T)` of it, where `T` is the mean over the `k2` nearest points of
+//! the squared t-statistic of that local mean (James–Stein's positive-part shrinkage:
+//! about 1 where the residual is only noise, so `g` is 0 there). Stages go from coarse to
+//! fine; each reads the last one's results.
+//!
+//! Only neighbours whose normal is within [`NORMAL_DEGREES`] of the point's count in its
+//! mean. Every point reads the same neighbours (a tree over the flow's results, built once)
+//! and the results of the previous stage only, in a fixed order, so the output does not
+//! depend on the thread count.
+
+use crate::neighborhood::ScanIndex;
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// One stage: the residual's mean over the `k` nearest points, gated by the mean of
+/// its squared t-statistic over the `k2` nearest, with threshold `tau`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stage {
+    /// Points (the point itself among them) whose residuals are averaged.
+    pub k: usize,
+    /// Points whose t-statistics are pooled for the gate.
+    pub k2: usize,
+    /// The gate's threshold τ: `g = max(0, 1 − τ / T)`.
+    pub tau: f64,
+}
+
+/// The stages of `flow.twicing: on`, coarse to fine. Chosen on the edge-table sets and the
+/// smooth 2 % sets (`docs/algorithm.md`, "Twicing").
+pub const STAGES: [Stage; 4] = [
+    Stage {
+        k: 512,
+        k2: 512,
+        tau: 1.0,
+    },
+    Stage {
+        k: 256,
+        k2: 256,
+        tau: 1.0,
+    },
+    Stage {
+        k: 128,
+        k2: 128,
+        tau: 1.0,
+    },
+    Stage {
+        k: 64,
+        k2: 64,
+        tau: 1.5,
+    },
+];
+
+/// Only neighbours whose normal is within this angle of the point's (degrees, either
+/// orientation) count in its residual's mean: across a crease the other face's residual is
+/// not this face's relief.
+pub const NORMAL_DEGREES: f64 = 30.0;
+
+/// Stages up to this many neighbours read them from one query per point, stored (4 bytes
+/// each); wider ones query again (twice per stage). A stored list's first `k` are the `k`
+/// nearest (unless two points lie at exactly the same distance), so only the time and
+/// memory differ.
+pub fn stored(points: usize) -> usize {
+    if points <= LARGE {
+        512
+    } else {
+        256
+    }
+}
+
+/// Above this many target points the widest stage queries again rather than store
+/// 2 KB per point.
+pub const LARGE: usize = 2_000_000;
+
+/// Residuals beyond this many robust scales (1.4826 × MAD) of the neighbourhood's median
+/// are left out of its mean.
+const CLIP: f64 = 3.0;
+
+/// What one stage did, for the report.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct StageReport {
+    /// Points averaged (`k`).
+    pub k: usize,
+    /// Points that moved (gate above 0).
+    pub restored: usize,
+    /// Mean of the gate `g` over all points.
+    pub mean_gain: f64,
+    /// Mean distance moved over all points (world units).
+    pub mean_move: f64,
+}
+
+/// Gives back what the flow took from the relief, in place.
+///
+/// `rows[t]` is the global index (into `positions` and `start`) of target row `t`;
+/// `normals[t]` its final unit normal. `step(t, p, h)` is where row `t` goes from `p` to
+/// change its height along its normal by `h` (the flow's own rule: along the line of
+/// sight where its scan moves so). Rows with a non-finite position or normal are neither
+/// moved nor read. Returns one report per stage.
+pub fn restore(
+    positions: &mut [[f64; 3]],
+    start: &[[f64; 3]],
+    rows: &[u32],
+    normals: &[Vector3<f64>],
+    stages: &[Stage],
+    step: &(dyn Fn(usize, &Vector3<f64>, f64) -> [f64; 3] + Sync),
+) -> Vec<StageReport> {
+    let n = rows.len();
+    let usable: Vec<bool> = (0..n)
+        .map(|t| {
+            let g = rows[t] as usize;
+            positions[g].iter().chain(&start[g]).all(|v| v.is_finite())
+                && normals[t].iter().all(|v| v.is_finite())
+        })
+        .collect();
+    let kept: Vec<usize> = (0..n).filter(|&t| usable[t]).collect();
+    let points: Vec<[f64; 3]> = kept.iter().map(|&t| positions[rows[t] as usize]).collect();
+    let Ok(index) = ScanIndex::build(&points) else {
+        return Vec::new();
+    };
+    if points.len() < 2 {
+        return Vec::new();
+    }
+    // Stages up to `STORED` neighbours read the nearest of one query, made once.
+    let stored = stages
+        .iter()
+        .map(|s| s.k.max(s.k2))
+        .filter(|&k| k <= stored(points.len()))
+        .max()
+        .unwrap_or(0)
+        .min(points.len());
+    let mut near = vec![0u32; points.len() * stored];
+    if stored > 0 {
+        near.par_chunks_mut(stored)
+            .enumerate()
+            .for_each_init(Vec::new, |found, (i, out)| {
+                found.clear();
+                index.nearest(&points[i], stored, found);
+                for (o, &(j, _)) in out.iter_mut().zip(found.iter()) {
+                    *o = j;
+                }
+            });
+    }
+    // The `k` nearest of point `i` into `out` (from the stored lists where they reach).
+    let nearest = |i: usize, k: usize, found: &mut Vec<(u32, f64)>, out: &mut Vec<u32>| {
+        out.clear();
+        if k <= stored {
+            out.extend_from_slice(&near[i * stored..i * stored + k.min(stored)]);
+        } else {
+            found.clear();
+            index.nearest(&points[i], k, found);
+            out.extend(found.iter().map(|&(j, _)| j));
+        }
+    };
+    let min_cos = NORMAL_DEGREES.to_radians().cos();
+    let mut reports = Vec::with_capacity(stages.len());
+    for stage in stages {
+        // The residual of every usable point, by its place in `kept`.
+        let residual: Vec<f64> = kept
+            .par_iter()
+            .map(|&t| {
+                let g = rows[t] as usize;
+                (Vector3::from(start[g]) - Vector3::from(positions[g])).dot(&normals[t])
+            })
+            .collect();
+        // The local mean of the residual and its squared t-statistic.
+        let local: Vec<(f64, f64)> = (0..kept.len())
+            .into_par_iter()
+            .map_init(
+                || (Vec::new(), Vec::new(), Vec::new()),
+                |(found, list, values), i| {
+                    nearest(i, stage.k, found, list);
+                    let n = normals[kept[i]];
+                    values.clear();
+                    values.extend(
+                        list.iter()
+                            .filter(|&&j| n.dot(&normals[kept[j as usize]]).abs() >= min_cos)
+                            .map(|&j| residual[j as usize]),
+                    );
+                    local_mean(values)
+                },
+            )
+            .collect();
+        let moves: Vec<(f64, [f64; 3])> = (0..kept.len())
+            .into_par_iter()
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |(found, pool), i| {
+                    nearest(i, stage.k2, found, pool);
+                    let pooled =
+                        pool.iter().map(|&j| local[j as usize].1).sum::<f64>() / pool.len() as f64;
+                    let gain = if pooled > stage.tau {
+                        1.0 - stage.tau / pooled
+                    } else {
+                        0.0
+                    };
+                    let t = kept[i];
+                    let p = positions[rows[t] as usize];
+                    if gain > 0.0 {
+                        (gain, step(t, &Vector3::from(p), gain * local[i].0))
+                    } else {
+                        (0.0, p)
+                    }
+                },
+            )
+            .collect();
+        let mut report = StageReport {
+            k: stage.k,
+            ..Default::default()
+        };
+        for (i, (gain, q)) in moves.into_iter().enumerate() {
+            if gain <= 0.0 || !q.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let g = rows[kept[i]] as usize;
+            report.restored += 1;
+            report.mean_gain += gain;
+            report.mean_move += (Vector3::from(q) - Vector3::from(positions[g])).norm();
+            positions[g] = q;
+        }
+        report.mean_gain /= kept.len() as f64;
+        report.mean_move /= kept.len() as f64;
+        reports.push(report);
+    }
+    reports
+}
+
+/// The mean of `values` within [`CLIP`] robust scales of their median, and its squared
+/// t-statistic (mean² ÷ its squared standard error). With more than half the values equal,
+/// the scale is 0 and the mean is theirs. Reorders `values`.
+fn local_mean(values: &mut [f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (0.0, 0.0);
+    }
+    let median = median(values);
+    let mut deviations: Vec<f64> = values.iter().map(|v| (v - median).abs()).collect();
+    let scale = 1.4826 * self::median(&mut deviations);
+    let limit = CLIP * scale;
+    let (mut sum, mut count) = (0.0, 0usize);
+    for &v in values.iter() {
+        if (v - median).abs() <= limit {
+            sum += v;
+            count += 1;
+        }
+    }
+    let mean = sum / count as f64;
+    let mut spread = 0.0;
+    for &v in values.iter() {
+        if (v - median).abs() <= limit {
+            spread += (v - mean) * (v - mean);
+        }
+    }
+    let se2 = spread / count as f64 / count as f64;
+    let t2 = if se2 > 0.0 {
+        mean * mean / se2
+    } else if mean != 0.0 {
+        f64::INFINITY
+    } else {
+        0.0
+    };
+    (mean, t2)
+}
+
+/// The median (the mean of the middle two for an even count). Reorders `values`.
+fn median(values: &mut [f64]) -> f64 {
+    let n = values.len();
+    let (_, &mut hi, _) = values.select_nth_unstable_by(n / 2, f64::total_cmp);
+    if n % 2 == 1 {
+        hi
+    } else {
+        let lo = values[..n / 2]
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn along_normal(t: usize, p: &Vector3<f64>, h: f64, normals: &[Vector3<f64>]) -> [f64; 3] {
+        let q = p + h * normals[t];
+        [q.x, q.y, q.z]
+    }
+
+    /// A grid on z = 0 of `n × n` points with spacing 1.
+    fn grid(n: usize) -> Vec<[f64; 3]> {
+        (0..n * n)
+            .map(|i| [(i % n) as f64, (i / n) as f64, 0.0])
+            .collect()
+    }
+
+    fn noise(i: usize) -> f64 {
+        // A fixed pseudo-random sequence in [−1, 1].
+        let x = (i as u64)
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((x >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    #[test]
+    fn a_residual_of_pure_noise_leaves_the_points_nearly_where_they_are() {
+        let result = grid(40);
+        let start: Vec<[f64; 3]> = result
+            .iter()
+            .enumerate()
+            .map(|(i, p)| [p[0], p[1], 0.1 * noise(i)])
+            .collect();
+        let rows: Vec<u32> = (0..result.len() as u32).collect();
+        let normals = vec![Vector3::z(); result.len()];
+        let mut positions = result.clone();
+        let reports = restore(
+            &mut positions,
+            &start,
+            &rows,
+            &normals,
+            &STAGES,
+            &|t, p, h| along_normal(t, p, h, &normals),
+        );
+        let rms =
+            (positions.iter().map(|p| p[2] * p[2]).sum::<f64>() / positions.len() as f64).sqrt();
+        // The noise's own RMS is 0.058; a plain mean over 64 points would add 0.007.
+        assert!(rms < 0.002, "rms {rms}, {reports:?}");
+    }
+
+    #[test]
+    fn a_smoothed_away_bump_comes_back() {
+        // The result lost a bump of height 0.5 and width 6 that the start positions (with
+        // noise 0.05) still hold.
+        let result = grid(40);
+        let bump = |p: &[f64; 3]| {
+            let d2 = (p[0] - 20.0).powi(2) + (p[1] - 20.0).powi(2);
+            0.5 * (-d2 / 36.0).exp()
+        };
+        let start: Vec<[f64; 3]> = result
+            .iter()
+            .enumerate()
+            .map(|(i, p)| [p[0], p[1], bump(p) + 0.05 * noise(i)])
+            .collect();
+        let rows: Vec<u32> = (0..result.len() as u32).collect();
+        let normals = vec![Vector3::z(); result.len()];
+        let mut positions = result.clone();
+        restore(
+            &mut positions,
+            &start,
+            &rows,
+            &normals,
+            &STAGES,
+            &|t, p, h| along_normal(t, p, h, &normals),
+        );
+        let error = |ps: &[[f64; 3]]| {
+            (ps.iter().map(|p| (p[2] - bump(p)).powi(2)).sum::<f64>() / ps.len() as f64).sqrt()
+        };
+        let (before, after) = (error(&result), error(&positions));
+        assert!(after < 0.5 * before, "RMS to the bump {before} → {after}");
+    }
+
+    #[test]
+    fn a_stray_start_point_does_not_move_its_neighbours() {
+        let result = grid(30);
+        let mut start = result.clone();
+        start[15 * 30 + 15][2] = 1000.0;
+        let rows: Vec<u32> = (0..result.len() as u32).collect();
+        let normals = vec![Vector3::z(); result.len()];
+        let mut positions = result.clone();
+        restore(
+            &mut positions,
+            &start,
+            &rows,
+            &normals,
+            &STAGES,
+            &|t, p, h| along_normal(t, p, h, &normals),
+        );
+        let moved = positions
+            .iter()
+            .enumerate()
+            .filter(|&(i, p)| i != 15 * 30 + 15 && p[2] != 0.0)
+            .count();
+        assert_eq!(moved, 0);
+    }
+}
