@@ -690,9 +690,18 @@ mod tests {
     fn twicing_auto_needs_every_scan_agreeing_scans_and_no_unstructured_cloud() {
         assert!(Twicing::Auto.resolve(false, true, 0.4));
         assert!(Twicing::Auto.resolve(false, true, 2.0));
-        assert!(!Twicing::Auto.resolve(false, true, 2.1), "the real bunny's 3 σ");
-        assert!(!Twicing::Auto.resolve(false, false, 0.4), "a subset of the scans");
-        assert!(!Twicing::Auto.resolve(true, true, 0.0), "one unstructured cloud");
+        assert!(
+            !Twicing::Auto.resolve(false, true, 2.1),
+            "the real bunny's 3 σ"
+        );
+        assert!(
+            !Twicing::Auto.resolve(false, false, 0.4),
+            "a subset of the scans"
+        );
+        assert!(
+            !Twicing::Auto.resolve(true, true, 0.0),
+            "one unstructured cloud"
+        );
         assert!(Twicing::On.resolve(true, false, 9.0));
         assert!(!Twicing::Off.resolve(false, true, 0.0));
     }

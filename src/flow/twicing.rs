@@ -99,6 +99,9 @@ pub struct StageReport {
     pub mean_move: f64,
 }
 
+/// Where row `t` goes from `p` to change its height along its normal by `h`.
+pub type Step<'a> = dyn Fn(usize, &Vector3<f64>, f64) -> [f64; 3] + Sync + 'a;
+
 /// Gives back what the flow took from the relief, in place.
 ///
 /// `rows[t]` is the global index (into `positions` and `start`) of target row `t`;
@@ -112,7 +115,7 @@ pub fn restore(
     rows: &[u32],
     normals: &[Vector3<f64>],
     stages: &[Stage],
-    step: &(dyn Fn(usize, &Vector3<f64>, f64) -> [f64; 3] + Sync),
+    step: &Step<'_>,
 ) -> Vec<StageReport> {
     let n = rows.len();
     let usable: Vec<bool> = (0..n)
