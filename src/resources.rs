@@ -206,7 +206,8 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
         0
     } else {
         let stored = crate::flow::twicing::stored(targets.min(usize::MAX as u64) as usize) as u64;
-        targets.saturating_mul(TWICING_BYTES_PER_TARGET.saturating_add(4 * stored))
+        let width = stored + crate::flow::twicing::TIES as u64;
+        targets.saturating_mul(TWICING_BYTES_PER_TARGET.saturating_add(4 * width))
     };
     let outcome = targets.saturating_mul(OUTCOME_BYTES_PER_TARGET);
     let output = if merged {
@@ -466,7 +467,7 @@ mod tests {
         let mut on = params(96);
         on.flow.twicing = Twicing::Auto;
         let t = estimate(&scans, &on, true);
-        assert_eq!(t.twicing, 1000 * (TWICING_BYTES_PER_TARGET + 4 * 512));
+        assert_eq!(t.twicing, 1000 * (TWICING_BYTES_PER_TARGET + 4 * 576));
         let twicing = t.inputs + t.search + t.flow + t.outcome + t.twicing;
         assert!(twicing > e.minimum && twicing > e.total);
         assert_eq!((t.minimum, t.total), (twicing, twicing));

@@ -5,7 +5,7 @@
 //! radius (the bunny's folds, a part's fillets), some of the surface too: a noiseless
 //! 6-view bunny-mesh set comes out 0.24 σ from its mesh near folds, which is most of the
 //! error there with noise (`docs/algorithm.md`, "Twicing"). That loss stays in the
-//! residual — each point's start position less its result, along its normal — as a
+//! residual — the start positions less the results, along the point's normal — as a
 //! local mean that the noise alone does not have. Each stage smooths the residual over
 //! the `k` nearest results (a mean of the residuals within 3 robust scales of their
 //! median, so a stray point does not count) and adds back the share
@@ -82,6 +82,10 @@ pub fn stored(points: usize) -> usize {
 /// 2 KB per point.
 pub const LARGE: usize = 2_000_000;
 
+/// Neighbours queried beyond a stage's `k`, among which those as near as the `k`-th count
+/// too.
+pub const TIES: usize = 64;
+
 /// Residuals beyond this many robust scales (1.4826 × MAD) of the neighbourhood's median
 /// are left out of its mean.
 const CLIP: f64 = 3.0;
@@ -133,46 +137,72 @@ pub fn restore(
     if points.len() < 2 {
         return Vec::new();
     }
-    // Stages up to `STORED` neighbours read the nearest of one query, made once.
+    // Stages up to `stored` neighbours read the nearest of one query, made once, with
+    // `TIES` more to take the `k`-th's equals too.
     let stored = stages
         .iter()
         .map(|s| s.k.max(s.k2))
         .filter(|&k| k <= stored(points.len()))
         .max()
-        .unwrap_or(0)
-        .min(points.len());
-    let mut near = vec![0u32; points.len() * stored];
+        .unwrap_or(0);
+    let width = (stored + TIES).min(points.len());
+    let mut near = vec![0u32; if stored > 0 { points.len() * width } else { 0 }];
     if stored > 0 {
-        near.par_chunks_mut(stored)
+        near.par_chunks_mut(width)
             .enumerate()
             .for_each_init(Vec::new, |found, (i, out)| {
                 found.clear();
-                index.nearest(&points[i], stored, found);
+                index.nearest(&points[i], width, found);
                 for (o, &(j, _)) in out.iter_mut().zip(found.iter()) {
                     *o = j;
                 }
             });
     }
-    // The `k` nearest of point `i` into `out` (from the stored lists where they reach).
+    let distance2 = |i: usize, j: u32| {
+        let (a, b) = (points[i], points[j as usize]);
+        (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+    };
+    // The `k` nearest of point `i` into `out`, and every point as near as the `k`-th (to
+    // a relative 1e-8), so that which of equally near points count does not hang on the
+    // last bits of the coordinates (a regular grid shifted to survey coordinates).
     let nearest = |i: usize, k: usize, found: &mut Vec<(u32, f64)>, out: &mut Vec<u32>| {
         out.clear();
-        if k <= stored {
-            out.extend_from_slice(&near[i * stored..i * stored + k.min(stored)]);
+        let list: &[u32] = if k <= stored {
+            &near[i * width..(i + 1) * width]
         } else {
             found.clear();
-            index.nearest(&points[i], k, found);
+            index.nearest(&points[i], k + TIES, found);
             out.extend(found.iter().map(|&(j, _)| j));
-        }
+            let all = std::mem::take(out);
+            let n = all.len();
+            let k = k.min(n);
+            let edge = distance2(i, all[k - 1]) * (1.0 + 1e-8);
+            let m = k + all[k..]
+                .iter()
+                .take_while(|&&j| distance2(i, j) <= edge)
+                .count();
+            out.extend_from_slice(&all[..m]);
+            return;
+        };
+        let k = k.min(list.len());
+        let edge = distance2(i, list[k - 1]) * (1.0 + 1e-8);
+        let m = k + list[k..]
+            .iter()
+            .take_while(|&&j| distance2(i, j) <= edge)
+            .count();
+        out.extend_from_slice(&list[..m]);
     };
     let min_cos = NORMAL_DEGREES.to_radians().cos();
     let mut reports = Vec::with_capacity(stages.len());
     for stage in stages {
-        // The residual of every usable point, by its place in `kept`.
-        let residual: Vec<f64> = kept
+        // Every usable point's start less its result, by its place in `kept`; each point
+        // reads its neighbours' along its own normal, so that their normals' orientation
+        // does not matter (the two faces of a sheet seen from both sides cancel).
+        let residual: Vec<Vector3<f64>> = kept
             .par_iter()
             .map(|&t| {
                 let g = rows[t] as usize;
-                (Vector3::from(start[g]) - Vector3::from(positions[g])).dot(&normals[t])
+                Vector3::from(start[g]) - Vector3::from(positions[g])
             })
             .collect();
         // The local mean of the residual and its squared t-statistic.
@@ -187,7 +217,7 @@ pub fn restore(
                     values.extend(
                         list.iter()
                             .filter(|&&j| n.dot(&normals[kept[j as usize]]).abs() >= min_cos)
-                            .map(|&j| residual[j as usize]),
+                            .map(|&j| residual[j as usize].dot(&n)),
                     );
                     local_mean(values)
                 },
