@@ -167,30 +167,20 @@ pub fn restore(
     // last bits of the coordinates (a regular grid shifted to survey coordinates).
     let nearest = |i: usize, k: usize, found: &mut Vec<(u32, f64)>, out: &mut Vec<u32>| {
         out.clear();
-        let list: &[u32] = if k <= stored {
-            &near[i * width..(i + 1) * width]
+        if k <= stored {
+            out.extend_from_slice(&near[i * width..(i + 1) * width]);
         } else {
             found.clear();
             index.nearest(&points[i], k + TIES, found);
             out.extend(found.iter().map(|&(j, _)| j));
-            let all = std::mem::take(out);
-            let n = all.len();
-            let k = k.min(n);
-            let edge = distance2(i, all[k - 1]) * (1.0 + 1e-8);
-            let m = k + all[k..]
-                .iter()
-                .take_while(|&&j| distance2(i, j) <= edge)
-                .count();
-            out.extend_from_slice(&all[..m]);
-            return;
-        };
-        let k = k.min(list.len());
-        let edge = distance2(i, list[k - 1]) * (1.0 + 1e-8);
-        let m = k + list[k..]
+        }
+        let k = k.min(out.len());
+        let edge = distance2(i, out[k - 1]) * (1.0 + 1e-8);
+        let m = k + out[k..]
             .iter()
             .take_while(|&&j| distance2(i, j) <= edge)
             .count();
-        out.extend_from_slice(&list[..m]);
+        out.truncate(m);
     };
     let min_cos = NORMAL_DEGREES.to_radians().cos();
     let mut reports = Vec::with_capacity(stages.len());
