@@ -96,6 +96,18 @@ impl ScanIndex {
         out.extend(found.iter().map(|r| r.item));
     }
 
+    /// Appends to `out` the indices of every point within `radius` (inclusive), in no
+    /// particular order.
+    pub fn within(&self, q: &[f64; 3], radius: f64, out: &mut Vec<u32>) {
+        let found = self
+            .tree
+            .query(q)
+            .within::<SquaredEuclidean<f64>>(radius * radius)
+            .unsorted()
+            .execute();
+        out.extend(found.iter().map(|r| r.item));
+    }
+
     /// The `k` nearest points (indices and squared distances), nearest first.
     pub fn nearest(&self, q: &[f64; 3], k: usize, out: &mut Vec<(u32, f64)>) {
         let Some(k) = NonZeroUsize::new(k.min(self.len)) else {

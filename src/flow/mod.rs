@@ -14,6 +14,7 @@ pub mod face_normals;
 pub mod fusion;
 mod iterate;
 pub mod kernel_bench;
+pub mod nearest;
 pub mod outcome;
 pub mod registration;
 pub mod scale;

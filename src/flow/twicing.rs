@@ -15,10 +15,11 @@
 //! fine; each reads the last one's results.
 //!
 //! Only neighbours whose normal is within [`NORMAL_DEGREES`] of the point's count in its
-//! mean. Every point reads the same neighbours (a tree over the flow's results, built once)
+//! mean. Every point reads the same neighbours (cells over the flow's results, built once)
 //! and the results of the previous stage only, in a fixed order, so the output does not
 //! depend on the thread count.
 
+use crate::flow::nearest::{distance2, Nearest};
 use crate::neighborhood::ScanIndex;
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -67,9 +68,9 @@ pub const STAGES: [Stage; 4] = [
 pub const NORMAL_DEGREES: f64 = 30.0;
 
 /// Stages up to this many neighbours read them from one query per point, stored (4 bytes
-/// each); wider ones query again (twice per stage). A stored list's first `k` are the `k`
-/// nearest (unless two points lie at exactly the same distance), so only the time and
-/// memory differ.
+/// each); wider ones query again (twice per stage). Every list is ordered by distance and
+/// then index ([`Nearest`]), so a stored list's first `k` are the `k` nearest and only the
+/// time and memory differ.
 pub fn stored(points: usize) -> usize {
     if points <= LARGE {
         512
@@ -146,32 +147,31 @@ pub fn restore(
         .max()
         .unwrap_or(0);
     let width = (stored + TIES).min(points.len());
+    let cells = Nearest::new(&points, &index, width);
     let mut near = vec![0u32; if stored > 0 { points.len() * width } else { 0 }];
     if stored > 0 {
-        near.par_chunks_mut(width)
-            .enumerate()
-            .for_each_init(Vec::new, |found, (i, out)| {
+        near.par_chunks_mut(width).enumerate().for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(scratch, found), (i, out)| {
                 found.clear();
-                index.nearest(&points[i], width, found);
+                cells.nearest(&points[i], width, scratch, found);
                 for (o, &(j, _)) in out.iter_mut().zip(found.iter()) {
                     *o = j;
                 }
-            });
+            },
+        );
     }
-    let distance2 = |i: usize, j: u32| {
-        let (a, b) = (points[i], points[j as usize]);
-        (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
-    };
+    let distance2 = |i: usize, j: u32| distance2(&points[i], &points[j as usize]);
     // The `k` nearest of point `i` into `out`, and every point as near as the `k`-th (to
     // a relative 1e-8), so that which of equally near points count does not hang on the
     // last bits of the coordinates (a regular grid shifted to survey coordinates).
-    let nearest = |i: usize, k: usize, found: &mut Vec<(u32, f64)>, out: &mut Vec<u32>| {
+    let nearest = |i: usize, k: usize, (scratch, found): &mut Scratch, out: &mut Vec<u32>| {
         out.clear();
         if k <= stored {
             out.extend_from_slice(&near[i * width..(i + 1) * width]);
         } else {
             found.clear();
-            index.nearest(&points[i], k + TIES, found);
+            cells.nearest(&points[i], k + TIES, scratch, found);
             out.extend(found.iter().map(|&(j, _)| j));
         }
         let k = k.min(out.len());
@@ -199,7 +199,7 @@ pub fn restore(
         let local: Vec<(f64, f64)> = (0..kept.len())
             .into_par_iter()
             .map_init(
-                || (Vec::new(), Vec::new(), Vec::new()),
+                || (Scratch::default(), Vec::new(), Vec::new()),
                 |(found, list, values), i| {
                     nearest(i, stage.k, found, list);
                     let n = normals[kept[i]];
@@ -216,7 +216,7 @@ pub fn restore(
         let moves: Vec<(f64, [f64; 3])> = (0..kept.len())
             .into_par_iter()
             .map_init(
-                || (Vec::new(), Vec::new()),
+                || (Scratch::default(), Vec::new()),
                 |(found, pool), i| {
                     nearest(i, stage.k2, found, pool);
                     let pooled =
@@ -256,6 +256,9 @@ pub fn restore(
     }
     reports
 }
+
+/// A neighbour query's buffers: its candidates and its answer.
+type Scratch = (Vec<(u64, u32)>, Vec<(u32, f64)>);
 
 /// The mean of `values` within [`CLIP`] robust scales of their median, and its squared
 /// t-statistic (mean² ÷ its squared standard error). With more than half the values equal,
