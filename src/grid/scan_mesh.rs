@@ -198,7 +198,39 @@ impl ScanMesh {
     /// sorted by index, one entry per index), as triples of those positions, in a fixed
     /// order, appended to `out`.
     pub fn triangles_among(&self, kept: &[(u32, u32)], out: &mut Vec<[u32; 3]>) {
+        // Lists up to half the table's slots look their corners up in it (hashed, open
+        // addressing); longer ones search `kept`.
+        let mut table = [EMPTY; SLOTS];
+        let bits = (2 * kept.len())
+            .next_power_of_two()
+            .max(16)
+            .trailing_zeros();
+        let hashed = 2 * kept.len() <= SLOTS;
+        let slot = |j: u32| (j.wrapping_mul(0x9e37_79b1) >> (32 - bits)) as usize;
+        let mask = (1usize << bits) - 1;
+        if hashed {
+            for &(j, pos) in kept {
+                let mut i = slot(j);
+                while table[i] != EMPTY {
+                    i = (i + 1) & mask;
+                }
+                table[i] = u64::from(j) << 32 | u64::from(pos);
+            }
+        }
         let find = |j: u32| {
+            if hashed {
+                let mut i = slot(j);
+                loop {
+                    let e = table[i];
+                    if e == EMPTY {
+                        return None;
+                    }
+                    if (e >> 32) as u32 == j {
+                        return Some(e as u32);
+                    }
+                    i = (i + 1) & mask;
+                }
+            }
             kept.binary_search_by_key(&j, |&(g, _)| g)
                 .ok()
                 .map(|k| kept[k].1)
@@ -227,6 +259,12 @@ impl ScanMesh {
         }
     }
 }
+
+/// Slots of [`ScanMesh::triangles_among`]'s lookup table (on the stack).
+const SLOTS: usize = 256;
+
+/// An empty slot: no point has the global index `u32::MAX` (indices are below it).
+const EMPTY: u64 = u64::MAX;
 
 /// Twice the signed area of `(a, b, c)`.
 #[inline]
