@@ -443,6 +443,30 @@ mod tests {
         out.clear();
         mesh.triangles_among(&some, &mut out);
         assert_eq!(out.len(), mesh.len() - 6);
+        // A short list (looked up in the hash table) gives what the whole one (searched)
+        // gives among the same points: a 10 × 10 corner, every seventh point left out.
+        let corner: Vec<(u32, u32)> = kept
+            .iter()
+            .copied()
+            .filter(|&(g, p)| (p / 20) < 10 && (p % 20) < 10 && g % 7 != 0)
+            .collect();
+        assert!(2 * corner.len() <= SLOTS && 2 * kept.len() > SLOTS);
+        let mut short = Vec::new();
+        mesh.triangles_among(&corner, &mut short);
+        let in_corner = |p: u32| corner.iter().any(|&(_, q)| q == p);
+        let expected: Vec<[u32; 3]> = out_all(&mesh, &kept)
+            .into_iter()
+            .filter(|t| t.iter().all(|&p| in_corner(p)))
+            .collect();
+        assert!(!short.is_empty());
+        assert_eq!(short, expected);
+    }
+
+    /// Every triangle among `kept`, as positions.
+    fn out_all(mesh: &ScanMesh, kept: &[(u32, u32)]) -> Vec<[u32; 3]> {
+        let mut out = Vec::new();
+        mesh.triangles_among(kept, &mut out);
+        out
     }
 
     #[test]
