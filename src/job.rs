@@ -1253,6 +1253,10 @@ impl TiledJob {
             seconds: result.lists_s + result.flow_s,
             estimated_bytes,
             peak_rss_bytes: resources::peak_rss_bytes(),
+            point_updates: result.updates.points,
+            point_updates_full: result.updates.points_full,
+            filter_updates: result.updates.filter,
+            filter_updates_full: result.updates.filter_full,
         };
         Ok((report, result))
     }

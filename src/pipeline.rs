@@ -3,7 +3,7 @@
 //! tile types in [`crate::flow::driver`], the scans, progress hooks, errors and reports in
 //! [`crate::flow::outcome`], [`KernelBench`] in [`crate::flow::kernel_bench`].
 
-pub use crate::flow::driver::{denoise, plan, Halo, Plan, TileError, TileResult};
+pub use crate::flow::driver::{denoise, plan, Halo, Plan, TileError, TileResult, Updates};
 pub use crate::flow::kernel_bench::KernelBench;
 pub use crate::flow::outcome::{
     DenoiseReport, IterationStats, Observer, Outcome, PhaseTimings, PipelineError, PointState,

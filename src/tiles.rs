@@ -17,7 +17,7 @@ use std::io::{Read, Write};
 
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::{Halo, IterationStats, PointState, StatSums, Status, TileResult};
+use crate::pipeline::{Halo, IterationStats, PointState, StatSums, Status, TileResult, Updates};
 
 /// A tile's place on the grid: `floor(p / size)` per axis.
 pub type Cell = [i64; 3];
@@ -153,6 +153,15 @@ pub struct TileReport {
     /// The process's peak resident memory when it had finished (Linux; monotone over a
     /// run, so a tile's own peak where a process runs one tile).
     pub peak_rss_bytes: Option<u64>,
+    /// Point updates its passes (and slab step) made: each step computes only the halo
+    /// rows still needed (`docs/algorithm.md`, "Tiles").
+    pub point_updates: u64,
+    /// The same without that taper: every row of the tile at each of those steps.
+    pub point_updates_full: u64,
+    /// Rows the face-normal filter's steps computed.
+    pub filter_updates: u64,
+    /// The same without the taper.
+    pub filter_updates_full: u64,
 }
 
 /// What the run report says about a tiled job.
@@ -169,7 +178,7 @@ pub struct TilesReport {
 }
 
 /// The first bytes of a tile's result file: its format and version.
-pub const RESULT_MAGIC: &[u8; 16] = b"beltrami-tile/1\n";
+pub const RESULT_MAGIC: &[u8; 16] = b"beltrami-tile/2\n";
 
 /// Why a tile's result file cannot be read.
 #[derive(Debug, thiserror::Error)]
@@ -214,7 +223,8 @@ fn status_of(code: u8) -> Option<Status> {
 /// point count and iteration count (u64); per point its target row (u32), final position,
 /// normal (3 × f64 each), planarity (f64), last-iteration channels (u16) and status (u8);
 /// the slab points, neighbour-list entries and bytes (u64), the lists' and flow's seconds
-/// (f64); per iteration the 13 fields of [`IterationStats`] and the 3 of [`StatSums`] in
+/// (f64), the point updates and filter updates done and without the taper (4 × u64,
+/// [`Updates`] in declaration order); per iteration the 13 fields of [`IterationStats`] and the 3 of [`StatSums`] in
 /// declaration order (counts as u64, the rest f64). Little-endian; floats bit for bit.
 pub fn write_result(w: &mut impl Write, r: &TileResult) -> std::io::Result<()> {
     let u = |w: &mut dyn Write, v: u64| w.write_all(&v.to_le_bytes());
@@ -236,6 +246,15 @@ pub fn write_result(w: &mut impl Write, r: &TileResult) -> std::io::Result<()> {
     u(w, r.neighbor_bytes as u64)?;
     f(w, r.lists_s)?;
     f(w, r.flow_s)?;
+    let Updates {
+        points,
+        points_full,
+        filter,
+        filter_full,
+    } = r.updates;
+    for v in [points, points_full, filter, filter_full] {
+        u(w, v)?;
+    }
     for (s, m) in r.stats.iter().zip(&r.sums) {
         u(w, s.iteration as u64)?;
         f(w, s.mean_abs_delta)?;
@@ -306,6 +325,12 @@ pub fn read_result(r: &mut impl Read) -> Result<TileResult, TileFormatError> {
     out.neighbor_bytes = size(u(r)?, "neighbour bytes")?;
     out.lists_s = f(r)?;
     out.flow_s = f(r)?;
+    out.updates = Updates {
+        points: u(r)?,
+        points_full: u(r)?,
+        filter: u(r)?,
+        filter_full: u(r)?,
+    };
     for _ in 0..iterations {
         let mut s = IterationStats {
             iteration: size(u(r)?, "iteration")?,
@@ -459,10 +484,16 @@ mod tests {
             neighbor_bytes: 400,
             lists_s: 0.5,
             flow_s: 1.25,
+            updates: Updates {
+                points: 10,
+                points_full: 12,
+                filter: 30,
+                filter_full: 36,
+            },
         };
         let mut bytes = Vec::new();
         write_result(&mut bytes, &r).unwrap();
-        assert_eq!(bytes.len(), 16 + 16 + 2 * 63 + 40 + 2 * 16 * 8);
+        assert_eq!(bytes.len(), 16 + 16 + 2 * 63 + 72 + 2 * 16 * 8);
         assert_eq!(read_result(&mut bytes.as_slice()).unwrap(), r);
         // Truncated, extended or of another version: refused.
         assert!(read_result(&mut &bytes[..bytes.len() - 1]).is_err());
@@ -470,8 +501,8 @@ mod tests {
         longer.push(0);
         assert!(read_result(&mut longer.as_slice()).is_err());
         let mut other = bytes.clone();
-        other[14] = b'2';
+        other[14] = b'1';
         let e = read_result(&mut other.as_slice()).unwrap_err().to_string();
-        assert!(e.contains("beltrami-tile/1"), "{e}");
+        assert!(e.contains("beltrami-tile/2"), "{e}");
     }
 }

@@ -21,6 +21,8 @@ use crate::flow::outcome::{
     StatSums, Status,
 };
 use crate::flow::setup::{globals, scan_meshes, setup, target_lists, Globals, Setup};
+use crate::flow::taper::Taper;
+pub use crate::flow::taper::Updates;
 use crate::flow::unstructured::{is_unstructured, separates_thin_parts};
 use crate::flow::{slab, twicing};
 use crate::neighborhood::ScanIndex;
@@ -87,7 +89,7 @@ pub fn denoise(
             disagreement / sigma,
         );
     let start = if twice { all.clone() } else { Vec::new() };
-    let mut run = flow.run(all, &target_points, &lists, None, observer);
+    let mut run = flow.run(all, &target_points, &lists, None, None, observer);
     if run.cancelled {
         return Err(PipelineError::Cancelled);
     }
@@ -218,6 +220,8 @@ pub struct TileResult {
     pub lists_s: f64,
     /// Seconds of its flow.
     pub flow_s: f64,
+    /// Rows its steps computed, and would have computed without the taper.
+    pub updates: Updates,
 }
 
 /// The planning pass of a tiled job ([`plan`]): everything `denoise` computes over the
@@ -230,6 +234,9 @@ pub struct Plan {
     /// Per target row, the position as given.
     input: Vec<[f64; 3]>,
     halo: Halo,
+    /// Whether tiles taper their halo (`flow::taper`): not where `flow.tol` may stop the
+    /// passes early (tiled jobs refuse it), since the taper counts on every step running.
+    taper: bool,
     sigma_estimated: bool,
     unstructured: bool,
     thin_parts: bool,
@@ -281,6 +288,7 @@ pub fn plan(
         flow,
         input,
         halo,
+        taper: flow_params.flow.tol <= 0.0,
         sigma_estimated: matches!(params.noise_sigma, NoiseSigma::Auto),
         unstructured: is_unstructured(scans),
         thin_parts: separates_thin_parts(scans, params),
@@ -309,6 +317,12 @@ impl Plan {
         self.halo
     }
 
+    /// Tiles from now on run every halo row at every step (to compare with the taper).
+    #[cfg(test)]
+    fn untapered(&mut self) {
+        self.taper = false;
+    }
+
     /// The flow over the target rows `rows` (ascending: a tile's interior and halo), with
     /// every global quantity from the plan; keeps the rows marked in `interior`.
     pub fn run_tile(
@@ -327,12 +341,23 @@ impl Plan {
         let lists_s = clock.elapsed().as_secs_f64();
         go_on(observer)?;
         let clock = Instant::now();
+        let taper = self.taper.then(|| {
+            Taper::new(
+                &points,
+                self.g.all.len(),
+                &lists,
+                wide.as_ref(),
+                interior,
+                self.flow.steps(),
+            )
+        });
         self.flow.wide = wide;
         let run = self.flow.run(
             self.g.all.clone(),
             &points,
             &lists,
             Some(interior),
+            taper.as_ref(),
             observer,
         );
         self.flow.wide = None;
@@ -346,6 +371,7 @@ impl Plan {
             neighbor_entries: lists.entries(),
             neighbor_bytes: lists.bytes(),
             lists_s,
+            updates: run.updates,
             ..TileResult::default()
         };
         for (i, (&t, &(g, _))) in rows.iter().zip(&points).enumerate() {
@@ -1079,6 +1105,108 @@ mod tests {
         assert!(
             bits(&narrow) != bits(&whole),
             "a halo one step narrower changed nothing"
+        );
+    }
+
+    /// On a folded strip many halos long (tiles whose halos leave most of it out), the
+    /// taper skips updates and still gives the whole job's bits, the bits of the same
+    /// tiles run untapered; and with a halo too narrow for the whole job's bits, still
+    /// those of the untapered tiles: the taper is exact for any halo.
+    #[test]
+    fn tapered_tiles_skip_halo_updates_and_give_the_untapered_bits() {
+        let mut rng = Rng::new(4);
+        let h = 0.01;
+        let pts: Vec<[f64; 3]> = (0..200)
+            .flat_map(|i| (0..16).map(move |j| (i, j)))
+            .map(|(i, j)| {
+                let x = (i as f64 + 0.3 * rng.uniform()) * h;
+                let y = (j as f64 + 0.3 * rng.uniform()) * h;
+                [x, y, 0.5 * (x - 1.0).abs() + 0.002 * rng.normal()]
+            })
+            .collect();
+        let mut params = Params::default();
+        params.noise_sigma = NoiseSigma::Given(0.002);
+        params.flow.iterations = 2;
+        params.normals.crease_filter_smooth = 1;
+        let scans = [ScanInput {
+            name: "s",
+            points: &pts,
+            sensor: [1.0, 0.5, 3.0],
+            rotation: IDENTITY_ROTATION,
+            weight: None,
+            sigma: None,
+        }];
+        let whole = denoise(&scans, &[0], &params, &Silent).unwrap();
+        let bits = |o: &Outcome| {
+            let mut v: Vec<u64> = o.positions[0]
+                .iter()
+                .chain(&o.normals[0])
+                .flat_map(|p| p.map(f64::to_bits))
+                .collect();
+            v.extend(o.unstable[0].iter().map(|&u| u64::from(u)));
+            v.extend(o.last[0].iter().map(|l| u64::from(l.channels)));
+            v
+        };
+        // `width`: the halo's width in R (`None`: the halo's own).
+        let tiled = |tapered: bool, width: Option<f64>| {
+            let mut plan = plan(&scans, &[0], &params, &Silent).unwrap();
+            if !tapered {
+                plan.untapered();
+            }
+            let halo = plan.halo();
+            // The normals-only pass and 2 iterations; 2 filters of 1 + 1 steps.
+            assert_eq!((halo.passes, halo.hops()), (3, 2 + 2 * 2));
+            let size = 0.25;
+            let layout = crate::tiles::layout(plan.input_positions(), size);
+            assert!(layout.len() >= 8, "{} tiles", layout.len());
+            let buckets =
+                crate::tiles::StartBuckets::new(plan.rows(), size, |t| plan.start_position(t));
+            let mut results = Vec::new();
+            for (cell, interior) in layout.cells.iter().zip(&layout.interior) {
+                let width = width.map_or(halo.width, |w| w * halo.radius);
+                let (rows, mask) =
+                    buckets.tile_rows(*cell, interior, width, |t| plan.start_position(t));
+                assert!(
+                    2 * rows.len() < plan.rows(),
+                    "a tile takes {} of {} points",
+                    rows.len(),
+                    plan.rows()
+                );
+                let r = plan.run_tile(&rows, &mask, &Silent).unwrap();
+                let u = r.updates;
+                assert_eq!(u.points_full, (halo.passes * rows.len()) as u64);
+                assert_eq!(u.filter_full, (2 * 2 * rows.len()) as u64);
+                assert!(u.points <= u.points_full && u.filter <= u.filter_full);
+                assert!(u.points >= (halo.passes * interior.len()) as u64);
+                results.push(r);
+            }
+            let sum = |f: fn(&Updates) -> u64| results.iter().map(|r| f(&r.updates)).sum::<u64>();
+            let updates = Updates {
+                points: sum(|u| u.points),
+                points_full: sum(|u| u.points_full),
+                filter: sum(|u| u.filter),
+                filter_full: sum(|u| u.filter_full),
+            };
+            (plan.outcome(&scans, &[0], &results).unwrap(), updates)
+        };
+        let (tapered, updates) = tiled(true, None);
+        assert!(bits(&tapered) == bits(&whole), "tapered tiles differ");
+        assert!(
+            updates.points < updates.points_full && updates.filter < updates.filter_full,
+            "{updates:?}"
+        );
+        let (untapered, full) = tiled(false, None);
+        assert!(bits(&untapered) == bits(&whole), "untapered tiles differ");
+        assert_eq!(
+            (full.points, full.filter),
+            (updates.points_full, updates.filter_full)
+        );
+        let (narrow, _) = tiled(true, Some(0.5));
+        let (narrow_untapered, _) = tiled(false, Some(0.5));
+        assert!(bits(&narrow) == bits(&narrow_untapered));
+        assert!(
+            bits(&narrow) != bits(&whole),
+            "the narrow halo is wide enough"
         );
     }
 }

@@ -60,13 +60,24 @@ pub fn sharpen(
     lists: &NeighborLists,
     filter: FaceFilter,
 ) {
+    sharpen_rows(normals, targets, lists, filter, || None);
+}
+
+/// [`sharpen`], each of its steps (the mode seeking, each smoothing round) over the
+/// targets `rows()` gives as that step begins (indices into `targets`, ascending; `None`:
+/// all); the others keep their normals (a tile's taper, `flow::taper`).
+pub fn sharpen_rows(
+    normals: &mut [Vector3<f64>],
+    targets: &[(u32, u16)],
+    lists: &NeighborLists,
+    filter: FaceFilter,
+    mut rows: impl FnMut() -> Option<Vec<u32>>,
+) {
     let one_minus_cos = 1.0 - filter.angle.to_radians().cos();
     let mut next = vec![Vector3::zeros(); targets.len()];
     if filter.rounds > 0 {
-        let old = &*normals;
-        next.par_iter_mut().enumerate().for_each(|(t, out)| {
-            let own = old[targets[t].0 as usize];
-            let mut m = own;
+        let seek = |t: usize, old: &[Vector3<f64>]| {
+            let mut m = old[targets[t].0 as usize];
             for _ in 0..filter.rounds {
                 match weighted_mean(m, lists.union(t), old, one_minus_cos) {
                     Some(mean) => {
@@ -79,17 +90,42 @@ pub fn sharpen(
                     None => break,
                 }
             }
-            *out = m;
-        });
-        write_back(normals, targets, &next);
+            m
+        };
+        filter_step(normals, targets, rows().as_deref(), &mut next, seek);
     }
     for _ in 0..filter.smooth {
-        let old = &*normals;
-        next.par_iter_mut().enumerate().for_each(|(t, out)| {
+        let smooth = |t: usize, old: &[Vector3<f64>]| {
             let own = old[targets[t].0 as usize];
-            *out = weighted_mean(own, lists.union(t), old, one_minus_cos).unwrap_or(own);
-        });
-        write_back(normals, targets, &next);
+            weighted_mean(own, lists.union(t), old, one_minus_cos).unwrap_or(own)
+        };
+        filter_step(normals, targets, rows().as_deref(), &mut next, smooth);
+    }
+}
+
+/// One step of the filter: `f(t, normals)` for the targets `rows` (`None`: all), written
+/// back once every one is computed.
+fn filter_step(
+    normals: &mut [Vector3<f64>],
+    targets: &[(u32, u16)],
+    rows: Option<&[u32]>,
+    next: &mut [Vector3<f64>],
+    f: impl Fn(usize, &[Vector3<f64>]) -> Vector3<f64> + Sync,
+) {
+    let old = &*normals;
+    match rows {
+        None => {
+            next.par_iter_mut()
+                .enumerate()
+                .for_each(|(t, out)| *out = f(t, old));
+            write_back(normals, targets, next);
+        }
+        Some(rows) => {
+            let done: Vec<Vector3<f64>> = rows.par_iter().map(|&t| f(t as usize, old)).collect();
+            for (&t, n) in rows.iter().zip(done) {
+                normals[targets[t as usize].0 as usize] = n;
+            }
+        }
     }
 }
 

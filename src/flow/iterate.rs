@@ -14,6 +14,7 @@ use crate::flow::driver::Halo;
 use crate::flow::face_normals;
 use crate::flow::outcome::{IterationStats, Observer, PointState, ScanInput, StatSums, Status};
 use crate::flow::setup::CHUNK;
+use crate::flow::taper::{Taper, Updates};
 use crate::flow::unstructured::is_unstructured;
 use crate::flow::update::{PointResult, Scratch};
 use crate::grid::scan_mesh::ScanMesh;
@@ -97,6 +98,8 @@ pub(super) struct RunResult {
     pub(super) last: Vec<PointState>,
     /// Points moved onto a slab's face and held ([`Flow::slab_faces`]).
     pub(super) slab_points: usize,
+    /// Rows the steps computed, and would have computed without the taper.
+    pub(super) updates: Updates,
 }
 
 impl Flow {
@@ -217,17 +220,32 @@ impl Flow {
         }
     }
 
+    /// The steps of the computation, the first included: [`Halo::hops`] + 1.
+    pub(super) fn steps(&self) -> usize {
+        self.halo(false, 0.0).hops() + 1
+    }
+
     /// The flow over `target_points` (rows of `lists`). `counted`: per row, whether it
-    /// counts in the statistics (a tile's interior; `None`: every row).
+    /// counts in the statistics (a tile's interior; `None`: every row). `taper`: which
+    /// rows each step computes (`None`: every row); the others keep their state.
     pub(super) fn run(
         &self,
         mut positions: Vec<[f64; 3]>,
         target_points: &[(u32, u16)],
         lists: &NeighborLists,
         counted: Option<&[bool]>,
+        taper: Option<&Taper>,
         observer: &dyn Observer,
     ) -> RunResult {
         let channels = self.sensors.len();
+        let n = target_points.len();
+        let all_rows: Vec<u32> = (0..n as u32).collect();
+        let mut updates = Updates::default();
+        // Numbered as `Flow::halo` counts them.
+        let mut step = 0;
+        let rows_of = |step: usize| taper.map(|taper| taper.rows(step));
+        // The rows the latest pass computed (`None`: all).
+        let mut last_rows: Option<Vec<u32>> = None;
         let origin: Vec<[f64; 3]> = target_points
             .iter()
             .map(|&(g, _)| positions[g as usize])
@@ -262,7 +280,12 @@ impl Flow {
         let mut results: Vec<PointResult> = Vec::with_capacity(target_points.len());
         let mut stopped_early = false;
         let held = if self.slabs && iterations > 0 {
-            self.slab_faces(&mut positions, target_points, &normals)
+            step += 1;
+            let tapered = rows_of(step);
+            let active = tapered.as_deref().unwrap_or(&all_rows);
+            updates.points += active.len() as u64;
+            updates.points_full += n as u64;
+            self.slab_faces(&mut positions, target_points, active, &normals)
         } else {
             vec![false; target_points.len()]
         };
@@ -277,21 +300,27 @@ impl Flow {
             let cur = &positions;
             let prev = &normals;
             let prev_all = &all_normals;
+            step += 1;
+            let tapered = rows_of(step);
+            let active = tapered.as_deref().unwrap_or(&all_rows);
+            updates.points += active.len() as u64;
+            updates.points_full += n as u64;
+            // Rows left out count as done, so the progress still reaches its total.
+            done.fetch_add((n - active.len()) as u64, Ordering::Relaxed);
             results.clear();
-            target_points
+            active
                 .par_chunks(CHUNK)
-                .enumerate()
                 .map_init(
                     || Scratch::new(channels, &self.block),
-                    |scratch, (ci, chunk)| {
+                    |scratch, chunk| {
                         if observer.cancelled() {
                             return Vec::new();
                         }
                         let out: Vec<PointResult> = chunk
                             .iter()
-                            .enumerate()
-                            .map(|(k, &(g, own))| {
-                                let t = ci * CHUNK + k;
+                            .map(|&t| {
+                                let t = t as usize;
+                                let (g, own) = target_points[t];
                                 scratch.scan_triangulated = 0;
                                 scratch.point_triangulated = 0;
                                 let mut r = self.update_point(
@@ -321,7 +350,7 @@ impl Flow {
                 .collect::<Vec<_>>()
                 .into_iter()
                 .for_each(|v| results.extend(v));
-            if observer.cancelled() || results.len() != target_points.len() {
+            if observer.cancelled() || results.len() != active.len() {
                 return RunResult {
                     positions,
                     normals,
@@ -332,6 +361,7 @@ impl Flow {
                     cancelled: true,
                     last: Vec::new(),
                     slab_points,
+                    updates,
                 };
             }
             let mut s = IterationStats {
@@ -341,15 +371,16 @@ impl Flow {
             let mut sum_delta = 0.0;
             let mut sum_channels = 0usize;
             let mut rows = 0usize;
-            let step = self.step_share(pass, passes, face_pass, &results, &held);
-            for (t, r) in results.iter().enumerate() {
+            let share = self.step_share(pass, passes, face_pass, active, &results, &held);
+            for (&t, r) in active.iter().zip(&results) {
+                let t = t as usize;
                 let g = target_points[t].0 as usize;
                 normals[t] = r.normal;
                 all_normals[g] = r.normal;
                 planarity[t] = r.planarity;
                 if counted.is_some_and(|c| !c[t]) {
                     if r.status == Status::Moved && !held[t] {
-                        positions[g] = stepped(positions[g], r.position, step);
+                        positions[g] = stepped(positions[g], r.position, share);
                     }
                     continue;
                 }
@@ -365,7 +396,7 @@ impl Flow {
                 match r.status {
                     Status::Moved if held[t] => {}
                     Status::Moved => {
-                        positions[g] = stepped(positions[g], r.position, step);
+                        positions[g] = stepped(positions[g], r.position, share);
                         s.moved += 1;
                         sum_delta += r.delta.abs();
                         s.max_abs_delta = s.max_abs_delta.max(r.delta.abs());
@@ -375,14 +406,22 @@ impl Flow {
                     Status::NonFinite => s.non_finite += 1,
                 }
             }
+            last_rows = tapered;
             s.mean_abs_delta = sum_delta / s.moved.max(1) as f64;
             s.mean_channels = sum_channels as f64 / rows.max(1) as f64;
             if self.crease_sharpen && pass + 1 < passes {
-                face_normals::sharpen(
+                face_normals::sharpen_rows(
                     &mut all_normals,
                     target_points,
                     lists,
                     self.params.normals.face_filter(),
+                    || {
+                        step += 1;
+                        let rows = rows_of(step);
+                        updates.filter += rows.as_ref().map_or(n, Vec::len) as u64;
+                        updates.filter_full += n as u64;
+                        rows
+                    },
                 );
             }
             if faces_pass {
@@ -405,6 +444,29 @@ impl Flow {
                 break;
             }
         }
+        debug_assert!(
+            taper.is_none_or(|t| stopped_early || step == t.steps()),
+            "{step} steps"
+        );
+        // Rows the last pass left out get a placeholder: no step needs their state.
+        let mut last = vec![
+            PointState {
+                channels: 0,
+                status: Status::Moved,
+            };
+            n
+        ];
+        for (&t, r) in last_rows
+            .as_deref()
+            .unwrap_or(&all_rows)
+            .iter()
+            .zip(&results)
+        {
+            last[t as usize] = PointState {
+                channels: r.channels,
+                status: r.status,
+            };
+        }
         RunResult {
             positions,
             normals,
@@ -413,25 +475,22 @@ impl Flow {
             sums,
             stopped_early,
             cancelled: false,
-            last: results
-                .iter()
-                .map(|r| PointState {
-                    channels: r.channels,
-                    status: r.status,
-                })
-                .collect(),
+            last,
             slab_points,
+            updates,
         }
     }
 
     /// The share of its update each point makes in pass `pass` of `passes`: `last_step`
     /// in the last pass that moves points, when it is the second iteration or later (the
     /// last of `iterations`, or the one `tol` stops at), else all of it.
+    /// `results` are those of the rows `active`.
     fn step_share(
         &self,
         pass: usize,
         passes: usize,
         face_pass: usize,
+        active: &[u32],
         results: &[PointResult],
         held: &[bool],
     ) -> f64 {
@@ -444,8 +503,8 @@ impl Flow {
             || (tol > 0.0 && {
                 let max_delta = results
                     .iter()
-                    .zip(held)
-                    .filter(|(r, &h)| r.status == Status::Moved && !h)
+                    .zip(active.iter().map(|&t| held[t as usize]))
+                    .filter(|(r, h)| r.status == Status::Moved && !h)
                     .map(|(r, _)| r.delta.abs())
                     .fold(0.0, f64::max);
                 max_delta < tol * self.sigma

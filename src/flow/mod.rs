@@ -6,7 +6,8 @@
 //! (frame, radius, resample, metric, step, move, crease snap). The parts these compose: the
 //! fusion of the scans' heights ([`fusion`]), thin parts (`thin_parts`, [`sheet`],
 //! [`slab`]), creases ([`crease`], [`face_normals`]) and the adaptive radius ([`scale`]).
-//! After the passes, [`twicing`] gives back the relief they smoothed away. [`kernel_bench`] times one point's update alone.
+//! After the passes, [`twicing`] gives back the relief they smoothed away. A tile's steps compute
+//! only the halo rows still needed (`taper`). [`kernel_bench`] times one point's update alone.
 
 pub mod crease;
 pub mod driver;
@@ -22,6 +23,7 @@ mod setup;
 pub mod sheet;
 mod sigma;
 pub mod slab;
+mod taper;
 mod thin_parts;
 pub mod twicing;
 mod unstructured;

@@ -18,24 +18,26 @@ impl Flow {
     /// quadric fitted to all of it (the slab's mid-surface); where the heights about it
     /// show a half-gap of [`slab::MIN_HALF_GAP`]..[`slab::MAX_HALF_GAP`] σ, the point goes
     /// to the face `±d` along that normal. All from the input positions, so the order of
-    /// the points does not matter. Returns which points were moved (and are held).
+    /// the points does not matter. Only the rows `active` (of `target_points`) are looked
+    /// at. Returns which points were moved (and are held).
     pub(super) fn slab_faces(
         &self,
         positions: &mut [[f64; 3]],
         target_points: &[(u32, u16)],
+        active: &[u32],
         normals: &[Vector3<f64>],
     ) -> Vec<bool> {
         let Some(wide) = self.wide.as_ref() else {
             return vec![false; target_points.len()];
         };
         let cur: &[[f64; 3]] = positions;
-        let moved: Vec<Option<[f64; 3]>> = target_points
+        let moved: Vec<Option<[f64; 3]>> = active
             .par_iter()
-            .enumerate()
             .map_init(
                 <(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>)>::default,
-                |(xs, ys, hs, rs), (t, &(g, _))| {
-                    let g = g as usize;
+                |(xs, ys, hs, rs), &t| {
+                    let t = t as usize;
+                    let g = target_points[t].0 as usize;
                     let p = Vector3::from(cur[g]);
                     let union = wide.union(t);
                     let mut acc = CovarianceAccumulator::new(p);
@@ -64,17 +66,14 @@ impl Flow {
                 },
             )
             .collect();
-        moved
-            .into_iter()
-            .zip(target_points)
-            .map(|(m, &(g, _))| match m {
-                Some(q) => {
-                    positions[g as usize] = q;
-                    true
-                }
-                None => false,
-            })
-            .collect()
+        let mut held = vec![false; target_points.len()];
+        for (m, &t) in moved.into_iter().zip(active) {
+            if let Some(q) = m {
+                positions[target_points[t as usize].0 as usize] = q;
+                held[t as usize] = true;
+            }
+        }
+        held
     }
 
     /// Marks in `s.sheet_keep` the neighbours in `union` on the point's own sheet: the
