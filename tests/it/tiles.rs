@@ -69,6 +69,33 @@ fn tiled_jobs_write_the_bytes_of_the_untiled_job() {
         assert!(tiles
             .iter()
             .all(|t| t["estimated_bytes"].as_u64().unwrap() > 0));
+        // The taper: each tile updates its interior at every step, a halo row only while
+        // its state can still reach the interior.
+        let passes = r["tiles"]["halo"]["passes"].as_u64().unwrap();
+        let n = |t: &serde_json::Value, k: &str| t[k].as_u64().unwrap();
+        for t in tiles {
+            let rows = n(t, "interior") + n(t, "halo");
+            assert_eq!(n(t, "point_updates_full"), passes * rows, "{name}: {t}");
+            assert!(
+                n(t, "point_updates") >= passes * n(t, "interior"),
+                "{name}: {t}"
+            );
+            assert!(
+                n(t, "point_updates") <= n(t, "point_updates_full"),
+                "{name}: {t}"
+            );
+            assert!(
+                n(t, "filter_updates") <= n(t, "filter_updates_full"),
+                "{name}: {t}"
+            );
+        }
+        let sum = |k: &str| tiles.iter().map(|t| n(t, k)).sum::<u64>();
+        if name == "many" {
+            assert!(
+                sum("point_updates") < sum("point_updates_full"),
+                "{name}: the taper skipped no update"
+            );
+        }
         match name {
             // The grid runs from the local origin, the cube's centre: 8 octants.
             "big" => assert_eq!(tiles.len(), 8),
@@ -201,6 +228,8 @@ fn sharded_tiles_then_merge_give_the_bytes_of_one_run() {
                 l["cell"].clone(),
                 l["interior"].clone(),
                 l["halo"].clone(),
+                l["point_updates"].clone(),
+                l["filter_updates"].clone(),
             )
         };
         assert_eq!(
