@@ -13,8 +13,8 @@
 # tile and rerunning that task alone), WORK (folder for the runs, default a new temporary
 # one), KEEP_SLURM=1 (leave the daemons running at the end). CARGO_TARGET_DIR and
 # CARGO_BUILD_JOBS are honoured for the build. Each bunny tile's halo covers most of the
-# bunny, so a tile costs about one whole bunny job. Optional: not part of .ci/run. See
-# docs/cluster.md.
+# bunny, so a tile costs most of a whole bunny job (about 70 % with the halo's taper).
+# Optional: not part of .ci/run. See docs/cluster.md.
 set -euo pipefail
 
 TASKS=${TASKS:-4}
