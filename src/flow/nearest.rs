@@ -41,6 +41,11 @@ impl Hasher for CellHasher {
         }
     }
 
+    // A key's length prefix (`Hash` for arrays hashes them as slices).
+    fn write_usize(&mut self, v: usize) {
+        self.write_u64(v as u64);
+    }
+
     fn write_i64(&mut self, v: i64) {
         self.write_u64(v as u64);
     }
