@@ -43,9 +43,10 @@ pub const MESH_BYTES_PER_POINT: u64 = 24 + 4 + 24 + 4;
 /// half-edge structure and the image coordinates), on top of the meshes already made.
 pub const MESH_BUILD_BYTES_PER_POINT: u64 = 256;
 /// Bytes per target point of `flow.twicing` (`flow::twicing`) besides its stored
-/// neighbours: the tree over the results (40) and their copy (24), the flow's start
-/// positions (24), and the per-stage residuals, local means and moves (56).
-pub const TWICING_BYTES_PER_TARGET: u64 = 40 + 24 + 24 + 56;
+/// neighbours: the tree over the results (40) and their copy (24), the cells over them
+/// (`flow::nearest`: 4 per point and about 1 for the cell map), the flow's start positions
+/// (24), and the per-stage residuals, local means and moves (56).
+pub const TWICING_BYTES_PER_TARGET: u64 = 40 + 24 + 5 + 24 + 56;
 /// Bytes per neighbour-list entry (a `u32` point index).
 pub const BYTES_PER_ENTRY: u64 = 4;
 /// Bytes per target point of neighbour-list bookkeeping besides the counts (a `u64` start).
