@@ -235,9 +235,12 @@ fn survey_coordinates_give_the_same_result_as_local_ones() {
     };
     let with_world = sets(false, "w");
     let all_posed = sets(true, "p");
-    // Twicing is off here: with it on, the given-σ sets differ by up to 0.25 σ between
-    // survey and local coordinates (session 20, not yet explained; the flow alone agrees
-    // to 1e-6 σ).
+    // Twicing is off here: with it on, the given-σ sets (a world-frame scan among them)
+    // differ by up to 0.25 σ between survey and local coordinates, not yet explained (the
+    // flow alone agrees to 1e-6 σ). Session 21: the sets without a world-frame scan agree
+    // to 5e-8 σ with twicing on; both runs move the same scans along their lines of sight;
+    // twicing's first stage already differs (mean move 4.2350e-3 against 4.2336e-3); a
+    // tie tolerance of 1e-6 instead of 1e-8 at each stage's cut changes nothing.
     // The reference triangulation (`point`) must agree to rounding. The default (`scan`)
     // triangulates each scan's image plane, where the rays of a range scan lie on a
     // regular grid: a cell's four corners are cocircular to rounding, so which diagonal
