@@ -47,6 +47,12 @@ pub const MESH_BUILD_BYTES_PER_POINT: u64 = 256;
 /// (`flow::nearest`: 4 per point and about 1 for the cell map), the flow's start positions
 /// (24), and the per-stage residuals, local means and moves (56).
 pub const TWICING_BYTES_PER_TARGET: u64 = 40 + 24 + 5 + 24 + 56;
+/// Bytes per target point that twicing's swept lists add (above `flow::twicing::LARGE`
+/// points): the points in x order and each point's slab (4 + 4).
+pub const TWICING_SWEPT_BYTES_PER_TARGET: u64 = 4 + 4;
+/// Slabs whose lists twicing's sweep holds at once, at most (an estimate: a slab waits for
+/// the slabs its lists reach; 16 × 16,384 points is a band of 262,144 points across x).
+pub const TWICING_SWEPT_SLABS: u64 = 16;
 /// Bytes per neighbour-list entry (a `u32` point index).
 pub const BYTES_PER_ENTRY: u64 = 4;
 /// Bytes per target point of neighbour-list bookkeeping besides the counts (a `u64` start).
@@ -206,9 +212,27 @@ pub fn estimate(scans: &[ScanCounts], params: &Params, merged: bool) -> MemoryEs
     let twicing = if params.flow.twicing == Twicing::Off || params.flow.iterations == 0 {
         0
     } else {
-        let stored = crate::flow::twicing::stored(targets.min(usize::MAX as u64) as usize) as u64;
-        let width = stored + crate::flow::twicing::TIES as u64;
-        targets.saturating_mul(TWICING_BYTES_PER_TARGET.saturating_add(4 * width))
+        use crate::flow::twicing::{self, Lists};
+        let points = targets.min(usize::MAX as u64) as usize;
+        let ties = twicing::TIES as u64;
+        match Lists::for_points(points) {
+            Lists::Stored => {
+                let width = twicing::stored(points) as u64 + ties;
+                targets.saturating_mul(TWICING_BYTES_PER_TARGET.saturating_add(4 * width))
+            }
+            Lists::Swept { slab } => {
+                // The widest stage's lists (a `Vec` each) for the slabs in flight.
+                let widest = twicing::STAGES
+                    .iter()
+                    .map(|s| s.k.max(s.k2))
+                    .max()
+                    .unwrap_or(0) as u64;
+                let per_list = 4 * (widest + ties) + 24;
+                targets
+                    .saturating_mul(TWICING_BYTES_PER_TARGET + TWICING_SWEPT_BYTES_PER_TARGET)
+                    .saturating_add(TWICING_SWEPT_SLABS * slab as u64 * per_list)
+            }
+        }
     };
     let outcome = targets.saturating_mul(OUTCOME_BYTES_PER_TARGET);
     let output = if merged {
@@ -472,6 +496,20 @@ mod tests {
         let twicing = t.inputs + t.search + t.flow + t.outcome + t.twicing;
         assert!(twicing > e.minimum && twicing > e.total);
         assert_eq!((t.minimum, t.total), (twicing, twicing));
+        // Above `twicing::LARGE` targets its lists are swept: the slabs' in flight, not
+        // every point's (10 M × 320 entries would be 12.8 GB).
+        let big = [ScanCounts {
+            points: 10_000_000,
+            property_bytes: 0,
+            target: true,
+        }];
+        let b = estimate(&big, &on, true);
+        assert_eq!(
+            b.twicing,
+            10_000_000 * (TWICING_BYTES_PER_TARGET + TWICING_SWEPT_BYTES_PER_TARGET)
+                + TWICING_SWEPT_SLABS * 16_384 * (4 * 576 + 24)
+        );
+        assert!(b.twicing < 10_000_000 * (TWICING_BYTES_PER_TARGET + 4 * 320) / 5);
         // No iterations, no twicing.
         on.flow.iterations = 0;
         assert_eq!(estimate(&scans, &on, true).twicing, 0);
