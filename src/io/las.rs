@@ -83,12 +83,31 @@ fn read_error(path: &Path, e: impl std::fmt::Display) -> LasError {
     }
 }
 
+/// Points read per batch by [`read_file`].
+const READ_BATCH: u64 = 1 << 20;
+
 /// Reads a LAS or LAZ file whole.
 pub fn read_file(path: &Path) -> Result<LasFile, LasError> {
     let file = std::fs::File::open(path).map_err(|e| read_error(path, e))?;
     let mut reader = Reader::new(BufReader::new(file)).map_err(|e| read_error(path, e))?;
     let header = reader.header().clone();
-    let points = reader.read_all().map_err(|e| read_error(path, e))?;
+    // In batches, so that a header declaring more points than the file holds costs the
+    // points read, not an allocation of the declared count (the LAZ reader sizes its
+    // buffer by the count asked for).
+    let mut bytes = Vec::new();
+    loop {
+        let batch = reader
+            .read_points(READ_BATCH)
+            .map_err(|e| read_error(path, e))?;
+        bytes.extend_from_slice(batch.raw_bytes());
+        if (batch.len() as u64) < READ_BATCH {
+            break;
+        }
+    }
+    let points = PointDataBuilder::new()
+        .for_header(&header)
+        .build_from_bytes(bytes)
+        .map_err(|e| read_error(path, e))?;
     if (points.len() as u64) < header.number_of_points() {
         return Err(read_error(
             path,
@@ -628,6 +647,32 @@ mod tests {
                     let _ = scan_cloud(&f, Some(id));
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_header_declaring_billions_of_points_is_an_error_not_an_allocation() {
+        // The legacy point count (offset 107) and, from LAS 1.4 on, the 64-bit one (247).
+        for (name, file) in [
+            (
+                "big.las",
+                &include_bytes!("../../tests/fixtures/las/autzen.las")[..],
+            ),
+            (
+                "big.laz",
+                &include_bytes!("../../tests/fixtures/las/autzen.laz")[..],
+            ),
+        ] {
+            let mut bytes = file.to_vec();
+            bytes[107..111].copy_from_slice(&u32::MAX.to_le_bytes());
+            if bytes[25] >= 4 {
+                bytes[247..255].copy_from_slice(&(1u64 << 40).to_le_bytes());
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join(name);
+            std::fs::write(&path, &bytes).unwrap();
+            let e = read_file(&path).expect_err(name).to_string();
+            assert!(e.contains(name), "{e}");
         }
     }
 
