@@ -152,20 +152,15 @@ pub fn restore(
     stages: &[Stage],
     step: &Step<'_>,
 ) -> Vec<StageReport> {
-    let usable = rows
-        .iter()
-        .zip(normals)
-        .filter(|&(&g, n)| usable(&positions[g as usize], &start[g as usize], n))
-        .count();
-    let lists = Lists::for_points(usable);
-    restore_with(positions, start, rows, normals, stages, step, lists)
+    restore_with(positions, start, rows, normals, stages, step, None)
 }
 
 fn usable(p: &[f64; 3], s: &[f64; 3], n: &Vector3<f64>) -> bool {
     p.iter().chain(s).all(|v| v.is_finite()) && n.iter().all(|v| v.is_finite())
 }
 
-/// [`restore`] with the lists kept as `lists` says. Both ways give the same bits: every
+/// [`restore`] with the lists kept as `lists` says (`None`: [`Lists::for_points`] of the
+/// usable rows). Both ways give the same bits: every
 /// point reads the same lists (cut from a query of the same width) in the same order.
 /// With `Swept` a stage whose `k` and `k2` differ reads both from one query of the larger
 /// width, which takes more of the `k`-th's ties for the smaller (the stages in [`STAGES`]
@@ -177,7 +172,7 @@ pub fn restore_with(
     normals: &[Vector3<f64>],
     stages: &[Stage],
     step: &Step<'_>,
-    lists: Lists,
+    lists: Option<Lists>,
 ) -> Vec<StageReport> {
     let n = rows.len();
     let kept: Vec<usize> = (0..n)
@@ -193,6 +188,7 @@ pub fn restore_with(
     if points.len() < 2 {
         return Vec::new();
     }
+    let lists = lists.unwrap_or(Lists::for_points(points.len()));
     // Stages up to `stored` neighbours read the nearest of one query of `TIES` more (to
     // take the `k`-th's equals too): made once with `Stored`, once per stage with `Swept`.
     let stored = stages
@@ -591,7 +587,7 @@ mod tests {
                 &normals,
                 stages,
                 &|t, p, h| along_normal(t, p, h, &normals),
-                lists,
+                Some(lists),
             );
             (positions, reports)
         };
